@@ -1,0 +1,15 @@
+# The two quick-start commands: `make demo` (main job on the default scene) and `make test`.
+.PHONY: setup demo test bench
+export MUJOCO_GL ?= egl
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	.venv/bin/skyscout sim fly --scene room
+
+test: setup
+	.venv/bin/python -m pytest
+
+bench: setup
+	.venv/bin/python benchmarks/run_all.py

@@ -1,0 +1,140 @@
+"""The ``skyscout`` command: parse, load config, call a runner, print. No algorithm lives here."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+
+from skyscout import __version__
+from skyscout.errors import SkyscoutError
+
+log = logging.getLogger("skyscout")
+
+app = typer.Typer(help="skyscout: GNSS-free indoor quadrotor autonomy.", no_args_is_help=True, add_completion=False)
+sim_app = typer.Typer(help="The built-in MuJoCo simulator.", no_args_is_help=True)
+app.add_typer(sim_app, name="sim")
+
+ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="YAML profile to load.")]
+SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Dotted override, e.g. sim.camera.rate_hz=15.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Random seed (default: run.seed).")]
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"skyscout {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Show the version and exit.")
+    ] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False,
+) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def _settings(config: Path | None, overrides: list[str] | None, seed: int | None):
+    from skyscout.config import load_settings
+
+    extra = list(overrides or [])
+    if seed is not None:
+        extra.append(f"run.seed={seed}")
+    return load_settings(config, extra)
+
+
+def _emit(result: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        typer.echo(json.dumps(result))
+    else:
+        for key, value in result.items():
+            typer.echo(f"{key:>22}: {value}")
+
+
+@sim_app.command("fly")
+def sim_fly(
+    scene: Annotated[str, typer.Option(help="Built-in scene name or a scene YAML file.")] = "room",
+    waypoints: Annotated[
+        Optional[str], typer.Option(help="'x,y,z;x,y,z;...' in metres (default: the scene's survey path).")
+    ] = None,
+    record: Annotated[bool, typer.Option("--record", help="Write the sensor streams as a ROS 2 bag (MCAP).")] = False,
+    name: Annotated[str, typer.Option(help="Run folder name prefix.")] = "fly",
+    max_time: Annotated[float, typer.Option("--max-time", help="Simulated seconds before giving up.")] = 600.0,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    seed: SeedOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Scripted waypoint flight whose vision poses are the simulator's ground truth; writes a run folder."""
+    from skyscout.tools.fly import run_scripted_flight
+
+    settings = _settings(config, set_, seed)
+    result = run_scripted_flight(scene, settings, waypoints, record=record or settings.run.record, name=name, max_time_s=max_time)
+    _emit(result, as_json)
+    if result["crashed"]:
+        raise typer.Exit(1)
+
+
+@sim_app.command("bench")
+def sim_bench(
+    seconds: Annotated[float, typer.Option(help="Simulated seconds per repetition.")] = 10.0,
+    repeats: Annotated[int, typer.Option(help="Repetitions (the median is reported).")] = 3,
+    scene: Annotated[str, typer.Option(help="Scene to fly in.")] = "room",
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Real-time factor of physics + RGB-D + rangefinder + IMU with the controller in the loop."""
+    from skyscout.tools.bench import simulator_benchmark
+
+    settings = _settings(config, set_, None)
+    _emit(simulator_benchmark(scene, settings, seconds, repeats), as_json)
+
+
+@sim_app.command("scenes")
+def sim_scenes(as_json: JsonOpt = False) -> None:
+    """List the built-in scenes."""
+    from skyscout.sim.scene import builtin_scenes
+
+    names = builtin_scenes()
+    if as_json:
+        typer.echo(json.dumps({"scenes": names}))
+    else:
+        for n in names:
+            typer.echo(n)
+
+
+def main() -> None:
+    """Entry point: known failures become one line on stderr and exit code 2."""
+    try:
+        app(standalone_mode=False)
+    except SkyscoutError as exc:
+        typer.echo(f"skyscout: error: {exc}", err=True)
+        sys.exit(2)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        typer.echo("aborted", err=True)
+        sys.exit(130)
+    except Exception as exc:  # click usage errors
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            sys.exit(2)
+        raise
+
+
+if __name__ == "__main__":
+    main()

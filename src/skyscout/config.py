@@ -1,0 +1,166 @@
+"""Configuration: one small pydantic model per block, nested in one ``Settings``.
+
+Loaded from a YAML profile with dotted overrides (``sim.camera.rate_hz=15``). Unknown keys and
+out-of-range values raise ``ConfigError`` naming the key. Every run folder gets the resolved YAML.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from skyscout.errors import ConfigError
+
+
+class _Block(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class CameraConfig(_Block):
+    """RGB-D camera like the Intel RealSense D435i (datasheet rev. 009, depth module D430)."""
+
+    rate_hz: float = Field(30.0, gt=0, le=90)
+    width: Literal[640, 320] = 640
+    height: Literal[480, 240] = 480
+    fovy_deg: float = Field(58.0, gt=10, lt=120)  # D435 depth vertical FOV 58 deg
+    mount_offset_m: tuple[float, float, float] = (0.10, 0.0, 0.0)  # §5.2: 10 cm ahead of the CoG
+    min_depth_m: float = Field(0.28, ge=0.05)  # D435 minimum Z at 848x480
+    max_depth_m: float = Field(8.0, gt=0.5, le=20.0)
+    baseline_m: float = Field(0.050, gt=0)  # D435 stereo baseline 50 mm
+    subpixel: float = Field(0.08, ge=0)  # stereo subpixel RMS: sigma_z = z^2 * subpixel / (f * b)
+    enabled: bool = True
+
+
+class RangefinderConfig(_Block):
+    """Downward time-of-flight rangefinder like the ST VL53L1X (datasheet DS12385 rev. 15)."""
+
+    rate_hz: float = Field(50.0, gt=0, le=100)  # VL53L1X up to 50 Hz in short mode
+    max_range_m: float = Field(4.0, gt=0.1, le=10.0)  # long-distance mode, dark target
+    min_range_m: float = Field(0.04, ge=0.0)
+    noise_std_m: float = Field(0.003, ge=0.0)  # "a few mm" ranging standard deviation
+    mount_offset_m: tuple[float, float, float] = (0.0, 0.0, -0.05)
+
+
+class ImuConfig(_Block):
+    """IMU noise, defaults from the ADIS16448 values of the EuRoC MAV dataset (Burri et al. 2016)."""
+
+    rate_hz: float = Field(200.0, gt=0, le=2000)
+    gyro_noise_density: float = Field(1.6968e-4, ge=0)  # rad/s/sqrt(Hz)
+    gyro_random_walk: float = Field(1.9393e-5, ge=0)  # rad/s^2/sqrt(Hz)
+    accel_noise_density: float = Field(2.0e-3, ge=0)  # m/s^2/sqrt(Hz)
+    accel_random_walk: float = Field(3.0e-3, ge=0)  # m/s^3/sqrt(Hz)
+
+
+class VehicleConfig(_Block):
+    """An Iris-like quadrotor (3DR Iris+: 1.28-1.5 kg, 550 mm motor-to-motor)."""
+
+    mass_kg: float = Field(1.5, gt=0.1, le=10)
+    arm_length_m: float = Field(0.275, gt=0.05, le=1.0)
+    inertia_kg_m2: tuple[float, float, float] = (0.029, 0.029, 0.055)
+    max_thrust_per_motor_n: float = Field(9.0, gt=0)
+    motor_time_constant_s: float = Field(0.03, gt=0, le=0.5)
+    yaw_moment_per_thrust_m: float = Field(0.016, gt=0)  # rotor drag torque / thrust
+    linear_drag_n_s_m: float = Field(0.25, ge=0)
+    hard_landing_speed_m_s: float = Field(1.5, gt=0)
+
+
+class SimConfig(_Block):
+    """The MuJoCo simulator: physics rate, sensors, vehicle."""
+
+    physics_rate_hz: float = Field(600.0, gt=50, le=5000)
+    camera: CameraConfig = CameraConfig()
+    rangefinder: RangefinderConfig = RangefinderConfig()
+    imu: ImuConfig = ImuConfig()
+    vehicle: VehicleConfig = VehicleConfig()
+    gl_backend: Literal["egl", "osmesa"] = "egl"
+
+
+class AutopilotConfig(_Block):
+    """The simulated flight controller (ArduPilot Copter on external navigation)."""
+
+    max_speed_m_s: float = Field(0.5, gt=0, le=10)  # WPNAV_SPEED-like horizontal limit
+    max_climb_m_s: float = Field(0.5, gt=0, le=5)
+    max_yaw_rate_deg_s: float = Field(45.0, gt=0, le=360)
+    vision_timeout_s: float = Field(1.0, gt=0, le=30)  # land after this long without vision
+    takeoff_speed_m_s: float = Field(0.5, gt=0, le=5)
+    land_speed_m_s: float = Field(0.4, gt=0, le=5)
+    waypoint_radius_m: float = Field(0.1, gt=0)
+    pos_gain: float = Field(1.0, gt=0)
+    vel_gain: float = Field(2.5, gt=0)
+    vel_integral_gain: float = Field(0.8, ge=0)
+    att_gain: float = Field(6.0, gt=0)  # rad/s per rad
+    rate_gain: float = Field(18.0, gt=0)  # 1/s
+    max_tilt_deg: float = Field(25.0, gt=1, le=60)
+    vision_noise_m: float = Field(0.01, gt=0)
+
+
+class RunConfig(_Block):
+    """Where and how runs are written."""
+
+    runs_dir: Path = Path("runs")
+    seed: int = Field(0, ge=0)
+    record: bool = False
+
+
+class Settings(_Block):
+    """All of skyscout's configuration."""
+
+    sim: SimConfig = SimConfig()
+    autopilot: AutopilotConfig = AutopilotConfig()
+    run: RunConfig = RunConfig()
+
+
+def _parse_value(text: str) -> Any:
+    return yaml.safe_load(text) if text.strip() else text
+
+
+def _set_dotted(tree: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    node = tree
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"config key '{key}': '{part}' is not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def _format_validation(err: ValidationError) -> str:
+    first = err.errors()[0]
+    key = ".".join(str(p) for p in first["loc"])
+    kind = first["type"]
+    if kind == "extra_forbidden":
+        return f"unknown config key '{key}'"
+    return f"config key '{key}': {first['msg']}"
+
+
+def load_settings(path: Path | None = None, overrides: list[str] | None = None) -> Settings:
+    """Settings from an optional YAML profile plus ``key=value`` dotted overrides."""
+    tree: dict[str, Any] = {}
+    if path is not None:
+        try:
+            loaded = yaml.safe_load(Path(path).read_text())
+        except FileNotFoundError as exc:
+            raise ConfigError(f"config file not found: {path}") from exc
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"config file {path} is not valid YAML: {exc}") from exc
+        if loaded is not None and not isinstance(loaded, dict):
+            raise ConfigError(f"config file {path} must hold a mapping at its top level")
+        tree = loaded or {}
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"override '{item}' must look like key=value")
+        key, value = item.split("=", 1)
+        _set_dotted(tree, key.strip(), _parse_value(value))
+    try:
+        return Settings.model_validate(tree)
+    except ValidationError as exc:
+        raise ConfigError(_format_validation(exc)) from None
+
+
+def settings_to_yaml(settings: Settings) -> str:
+    """The resolved configuration as YAML (round-trips through ``load_settings``)."""
+    return yaml.safe_dump(settings.model_dump(mode="json"), sort_keys=False)

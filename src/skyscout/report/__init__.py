@@ -1,0 +1,1 @@
+"""Reports: figures and tables written into run folders (matplotlib, Agg back end)."""

@@ -1,0 +1,1 @@
+"""Simulation: scenes, textures, ground truth."""

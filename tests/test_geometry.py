@@ -1,0 +1,59 @@
+import numpy as np
+import pytest
+
+from skyscout import geometry as g
+
+
+def random_rotations(n: int, seed: int = 0) -> np.ndarray:
+    q = np.random.default_rng(seed).standard_normal((n, 4))
+    return g.quat_wxyz_to_matrix(q)
+
+
+def test_quaternion_matrix_roundtrip_and_orthonormality():
+    R = random_rotations(200)
+    assert np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=1e-12)
+    assert np.allclose(np.linalg.det(R), 1.0)
+    q = g.matrix_to_quat_wxyz(R)
+    assert np.all(q[:, 0] >= 0)
+    assert np.allclose(g.quat_wxyz_to_matrix(q), R, atol=1e-12)
+
+
+def test_known_quaternion():
+    # 90 deg about z: x -> y
+    q = np.array([np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)])
+    assert np.allclose(g.quat_wxyz_to_matrix(q) @ [1, 0, 0], [0, 1, 0])
+
+
+def test_euler_roundtrip_and_eqs_6_8_agree():
+    rng = np.random.default_rng(1)
+    rpy = np.column_stack([rng.uniform(-3, 3, 100), rng.uniform(-1.5, 1.5, 100), rng.uniform(-3, 3, 100)])
+    R = g.euler_to_matrix(rpy[:, 0], rpy[:, 1], rpy[:, 2])
+    assert np.allclose(g.matrix_to_euler(R), rpy, atol=1e-9)
+    assert np.allclose(g.quat_wxyz_to_euler(g.matrix_to_quat_wxyz(R)), rpy, atol=1e-9)
+
+
+def test_transforms_invert_and_compose():
+    R = random_rotations(5, seed=3)
+    t = np.random.default_rng(3).standard_normal((5, 3))
+    T = g.make_T(R, t)
+    assert np.allclose(T @ g.invert_T(T), np.eye(4), atol=1e-12)
+    p = np.array([0.3, -1.0, 2.0])
+    assert np.allclose(g.transform_points(T[0], p), R[0] @ p + t[0])
+
+
+def test_wrap_angle():
+    assert g.wrap_angle(3 * np.pi) == pytest.approx(-np.pi)
+    assert np.allclose(g.wrap_angle(np.array([0.1, -7.0])), [0.1, -7.0 + 2 * np.pi])
+
+
+def test_enu_ned_is_an_involution_with_known_values():
+    v = np.array([1.0, 2.0, 3.0])
+    assert np.allclose(g.enu_to_ned(v), [2.0, 1.0, -3.0])
+    assert np.allclose(g.ned_to_enu(g.enu_to_ned(v)), v)
+
+
+def test_optical_frame_axes():
+    # optical z (forward) is body x, optical x (right) is body -y, optical y (down) is body -z
+    assert np.allclose(g.R_BODY_OPTICAL @ [0, 0, 1], [1, 0, 0])
+    assert np.allclose(g.R_BODY_OPTICAL @ [1, 0, 0], [0, -1, 0])
+    assert np.allclose(g.R_BODY_OPTICAL @ [0, 1, 0], [0, 0, -1])

@@ -1,0 +1,201 @@
+"""The simulator and the simulated flight controller against known truth."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from skyscout.autopilot.base import FlightMode
+from skyscout.autopilot.sim import SimAutopilot
+from skyscout.config import Settings, load_settings
+from skyscout.errors import AutopilotError, SimulationError
+from skyscout.flight import fly_waypoints
+from skyscout.messages import ImuSample, PoseEstimate, RangeSample, RangeStatus, RgbdFrame
+from skyscout.sim.scene import builtin_scenes, load_scene, parse_scene
+from skyscout.sim.world import Simulator
+
+WALL_SCENE = {
+    "name": "wall-test",
+    "floor": {"size": [10.0, 10.0], "centre": [0.0, 0.0]},
+    "walls": [{"start": [3.1, -4.0], "end": [3.1, 4.0], "thickness": 0.2}],  # face at x = 3.0
+    "spawn": {"x": 0.0, "y": 0.0, "yaw_deg": 0.0},
+}
+
+
+def place(sim: Simulator, x: float, y: float, z: float, yaw_rad: float = 0.0) -> None:
+    """Teleport the vehicle (free joint) and recompute the derived quantities."""
+    d = sim.data
+    d.qpos[:3] = [x, y, z]
+    d.qpos[3:7] = [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(sim.model, d)
+
+
+def rangefinder_site_z(sim: Simulator) -> float:
+    return float(sim.data.site_xpos[sim.model.site("rangefinder").id][2])
+
+
+@pytest.fixture(scope="module")
+def room():
+    return load_scene("room")
+
+
+def test_every_builtin_scene_compiles_with_the_vehicle():
+    for name in builtin_scenes():
+        sim = Simulator(load_scene(name), Settings().sim, seed=0, render=False)
+        assert sim.model.nu == 4 and sim.model.body("vehicle").id > 0
+
+
+def test_rangefinder_over_floor_and_tables(room):
+    sim = Simulator(room, Settings().sim, seed=1, render=False)
+    noise = Settings().sim.rangefinder.noise_std_m
+    place(sim, 2.0, 2.0, 1.5)
+    readings = [sim.rangefinder.sample(sim.data, 0.0).range_m for _ in range(200)]
+    assert np.mean(readings) == pytest.approx(rangefinder_site_z(sim), abs=4 * noise / np.sqrt(200))
+    assert np.std(readings) == pytest.approx(noise, rel=0.2)
+    for table in room.tables:
+        place(sim, table.centre[0], table.centre[1], 1.6)
+        r = sim.rangefinder.true_range_m(sim.data)
+        assert r == pytest.approx(rangefinder_site_z(sim) - table.height, abs=1e-6)
+        sample = sim.rangefinder.sample(sim.data, 0.0)
+        assert abs(sample.range_m - r) < 5 * noise
+
+
+def test_rangefinder_slant_and_no_target(room):
+    sim = Simulator(room, Settings().sim, seed=1, render=False)
+    place(sim, 2.0, 2.0, 1.5)
+    d = sim.data
+    roll = math.radians(20)
+    d.qpos[3:7] = [math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0]
+    mujoco.mj_forward(sim.model, d)
+    assert sim.rangefinder.true_range_m(d) == pytest.approx(rangefinder_site_z(sim) / math.cos(roll), abs=1e-6)
+    place(sim, 2.0, 2.0, 4.5)  # beyond the 4 m maximum
+    s = sim.rangefinder.sample(d, 0.0)
+    assert s.status == RangeStatus.NO_TARGET and math.isinf(s.range_m)
+
+
+def test_depth_at_a_known_wall_equals_its_distance():
+    scene = parse_scene(WALL_SCENE)
+    sim = Simulator(scene, Settings().sim, seed=2, render=True)
+    try:
+        place(sim, 0.0, 0.0, 1.2)
+        frame = sim.camera.sample(sim.data, 0.0)
+        cam_x = Settings().sim.camera.mount_offset_m[0]
+        expected = 3.0 - cam_x
+        patch = frame.depth_m[230:250, 310:330]
+        assert np.median(patch) == pytest.approx(expected, abs=0.005)
+        exact_rgb, exact_depth = sim.camera.render(sim.data)
+        assert exact_depth[240, 320] == pytest.approx(expected, abs=1e-3)
+        # a ray straight down-right in the image hits the floor where geometry says
+        assert frame.rgb.shape == (480, 640, 3) and frame.rgb.dtype == np.uint8
+        place(sim, 0.0, 0.0, 1.2, yaw_rad=math.pi)  # facing away: nothing within 8 m but the floor
+        far = sim.camera.sample(sim.data, 0.0).depth_m
+        assert np.all(far[:200] == 0.0)  # the sky above the horizon is invalid depth (0)
+    finally:
+        sim.close()
+
+
+def test_accelerometer_reads_plus_g_at_rest(room):
+    sim = Simulator(room, Settings().sim, seed=3, render=False)
+    imu = [m for _ in range(600) for m in sim.step(np.zeros(4)) if isinstance(m, ImuSample)]
+    assert len(imu) == 200  # 200 Hz for one second
+    acc = np.array([m.accel_m_s2 for m in imu[50:]])
+    gyro = np.array([m.gyro_rad_s for m in imu[50:]])
+    assert acc.mean(axis=0) == pytest.approx([0.0, 0.0, 9.80665], abs=0.02)
+    assert np.abs(gyro.mean(axis=0)).max() < 2e-3
+    assert sim.crash is None
+
+
+def test_sensor_rates_and_timestamps(room):
+    sim = Simulator(room, load_settings(None, ["sim.camera.width=320", "sim.camera.height=240"]).sim, seed=3)
+    try:
+        msgs = [m for _ in range(600) for m in sim.step(np.zeros(4))]
+    finally:
+        sim.close()
+    counts = {k: sum(isinstance(m, k) for m in msgs) for k in (ImuSample, RangeSample, RgbdFrame)}
+    assert counts == {ImuSample: 200, RangeSample: 50, RgbdFrame: 30}
+    frames = [m for m in msgs if isinstance(m, RgbdFrame)]
+    assert np.allclose(np.diff([f.t for f in frames]), 1 / 30)
+
+
+def test_rates_that_do_not_divide_the_physics_rate_are_rejected(room):
+    with pytest.raises(SimulationError, match="IMU rate 250 Hz"):
+        Simulator(room, load_settings(None, ["sim.imu.rate_hz=250"]).sim, seed=0, render=False)
+    # why the default physics rate is 600 Hz, not 500: neither 200 Hz IMU nor 30 Hz camera divides 500 Hz
+    with pytest.raises(SimulationError, match="IMU rate 200 Hz is not an integer divisor of the physics rate 500"):
+        Simulator(room, load_settings(None, ["sim.physics_rate_hz=500"]).sim, seed=0, render=False)
+    with pytest.raises(SimulationError, match="camera rate 30 Hz"):
+        Simulator(room, load_settings(None, ["sim.physics_rate_hz=1000"]).sim, seed=0, render=False)
+
+
+def test_controller_reaches_and_holds_a_waypoint(room):
+    s = Settings()
+    sim = Simulator(room, s.sim, seed=4, render=False)
+    ap = SimAutopilot(s.autopilot, s.sim.vehicle)
+    target = np.array([3.0, 3.0, 1.2])
+    errors = []
+    while sim.t < 20.0:
+        msgs = sim.step(ap.motors_n)
+        if sim.step_index % 20 == 0:
+            gt = sim.ground_truth()
+            ap.send_vision_pose(PoseEstimate(gt.t, gt.T_world_body))
+        for m in msgs:
+            if isinstance(m, ImuSample):
+                ap.on_imu(m)
+        if sim.step_index == 300:
+            ap.arm()
+            ap.takeoff(1.0)
+        if sim.step_index == 6 * 600:
+            ap.goto(target, 0.5)
+        if sim.t > 14.0:
+            errors.append(np.linalg.norm(sim.ground_truth().T_world_body[:3, 3] - target))
+    assert sim.crash is None
+    assert max(errors) < 0.1  # reached within 0.1 m and held for the last 6 s
+    yaw = math.atan2(sim.ground_truth().T_world_body[1, 0], sim.ground_truth().T_world_body[0, 0])
+    assert yaw == pytest.approx(0.5, abs=math.radians(3))
+
+
+def test_flying_into_a_wall_is_a_crash(room):
+    s = Settings()
+    result = fly_waypoints(room, s, np.array([[1.5, 3.75, 1.0], [-2.0, 3.75, 1.0]]), max_time_s=40)
+    assert result.crashed
+    assert "collision with wall3" in result.crash_reason
+    assert result.trajectory[-1, 1] < 0.5  # the airframe (0.32 m half-span) touched the inner face x = 0
+
+
+def test_same_seed_same_run_bit_for_bit(room):
+    def run(seed: int) -> np.ndarray:
+        r = fly_waypoints(room, load_settings(None, [f"run.seed={seed}"]), np.array([[2.5, 3.0, 1.0]]), max_time_s=8)
+        return np.hstack([r.trajectory, r.estimate])
+
+    a, b, c = run(5), run(5), run(6)
+    assert a.shape == b.shape and np.array_equal(a, b)
+    assert not np.array_equal(a[:, 1:4], c[:, 1:4])
+
+
+def test_arming_needs_vision_and_vision_loss_lands(room):
+    s = load_settings(None, ["autopilot.vision_timeout_s=1.0"])
+    sim = Simulator(room, s.sim, seed=7, render=False)
+    ap = SimAutopilot(s.autopilot, s.sim.vehicle)
+    with pytest.raises(AutopilotError, match="no external navigation"):
+        ap.arm()
+    modes = []
+    while sim.t < 14.0:
+        msgs = sim.step(ap.motors_n)
+        if sim.step_index % 20 == 0 and sim.t < 6.0:  # vision stops at t = 6 s
+            gt = sim.ground_truth()
+            ap.send_vision_pose(PoseEstimate(gt.t, gt.T_world_body))
+        for m in msgs:
+            if isinstance(m, ImuSample):
+                ap.on_imu(m)
+        if sim.step_index == 300:
+            ap.arm()
+            ap.takeoff(1.0)
+        modes.extend(e.detail for e in ap.state().events)
+    assert any("vision lost" in m for m in modes)
+    assert ap.mode == FlightMode.DISARMED
+    assert sim.crash is None
+    p = sim.ground_truth().T_world_body[:3, 3]
+    assert p[2] < 0.2  # on the floor
+    assert np.linalg.norm(p[:2] - [room.spawn.x, room.spawn.y]) < 0.5  # where it believed it was
