@@ -111,7 +111,8 @@ def fly_waypoints(
                 on_messages(msgs + [gt])
             if k % record_every == 0:
                 traj.append([gt.t, *gt.T_world_body[:3, 3]])
-                est.append([gt.t, *ap.estimator.position_m])
+                if ap.estimator.initialised:
+                    est.append([gt.t, *ap.estimator.position_m])
                 if run is not None:
                     run.pose(gt.t, gt.T_world_body)
             state = ap.state()

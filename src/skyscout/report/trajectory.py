@@ -20,14 +20,19 @@ def plot_trajectory(
     estimate_xyz: np.ndarray | None = None,
     waypoints_xyz: np.ndarray | None = None,
     title: str = "",
+    low_grid: GroundTruthGrid | None = None,
 ) -> Path:
-    """Write a PNG: occupied cells (black), true path, estimated path, waypoints. Arrays (N, 3) world ENU."""
+    """Write a PNG: obstacles at flight height (black), lower ones (grey, from ``low_grid`` of the same
+    extent), true path, estimated path, waypoints. Arrays (N, 3) world ENU."""
     fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
     h, w = grid.occupied.shape
     x0, y0 = grid.origin_xy_m
     r = grid.resolution_m
+    image = np.where(grid.occupied, 0.0, 1.0)
+    if low_grid is not None and low_grid.occupied.shape == grid.occupied.shape:
+        image = np.where(low_grid.occupied & ~grid.occupied, 0.6, image)
     ax.imshow(
-        np.where(grid.occupied, 0.0, 1.0),
+        image,
         cmap="gray",
         vmin=0,
         vmax=1,
@@ -46,7 +51,7 @@ def plot_trajectory(
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal")
     ax.set_title(title)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="best", fontsize=8, framealpha=0.8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -118,11 +118,13 @@ class RgbdCamera:
     def sample(self, data: mujoco.MjData, t: float) -> RgbdFrame:
         c = self._cfg
         rgb, depth = self.render(data)
-        # stereo depth noise grows with z^2: sigma = z^2 * subpixel / (f * baseline)
-        sigma = depth * depth * (c.subpixel / (self.intrinsics.fy * c.baseline_m))
         n = depth.size
         start = int(self._rng.integers(0, self._noise_pool.size - n))
-        noisy = depth + sigma * self._noise_pool[start : start + n].reshape(depth.shape)
+        noisy = np.multiply(depth, depth)
+        # stereo depth noise grows with z^2: sigma = z^2 * subpixel / (f * baseline)
+        noisy *= self._noise_pool[start : start + n].reshape(depth.shape)
+        noisy *= np.float32(c.subpixel / (self.intrinsics.fy * c.baseline_m))
+        noisy += depth
         noisy[(depth < c.min_depth_m) | (depth > c.max_depth_m)] = 0.0
         return RgbdFrame(t, rgb, noisy, self.intrinsics)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,17 @@ def default_waypoints(scene: Scene) -> np.ndarray:
     return np.column_stack([xy, np.full(len(xy), SURVEY_ALTITUDE_M)])
 
 
+def recorder(write: Callable[[Message], None]) -> Callable[[list[Message]], None]:
+    """A flight callback that records every sensor message, and ground truth on each sensor step (>= IMU rate)."""
+
+    def on_messages(msgs: list[Message]) -> None:
+        if any(not isinstance(m, GroundTruth) for m in msgs):
+            for m in msgs:
+                write(m)
+
+    return on_messages
+
+
 def run_scripted_flight(
     scene_name: str,
     settings: Settings,
@@ -51,13 +63,7 @@ def run_scripted_flight(
 
         writer = BagWriter(run.path / "bag")
         writer.__enter__()
-
-        def on_messages(msgs: list[Message]) -> None:
-            sensor = [m for m in msgs if not isinstance(m, GroundTruth)]
-            if sensor:  # ground truth rides along with every sensor step (>= IMU rate)
-                for m in msgs:
-                    writer.write(m)
-
+        on_messages = recorder(writer.write)
     try:
         result = fly_waypoints(
             scene, settings, wps, run=run, render=record, on_messages=on_messages, max_time_s=max_time_s
@@ -73,7 +79,8 @@ def run_scripted_flight(
         result.trajectory[:, 1:],
         result.estimate[:, 1:],
         wps,
-        title=f"{scene.name}: scripted flight, seed {settings.run.seed}",
+        title=f"{scene.name}: scripted flight, seed {settings.run.seed} (black: obstacles at 1 m, grey: below)",
+        low_grid=occupancy_grid(scene, 0.4, 0.05),
     )
     summary = {
         "run_dir": str(run.path),
