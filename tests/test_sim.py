@@ -165,12 +165,13 @@ def test_flying_into_a_wall_is_a_crash(room):
 
 
 def test_same_seed_same_run_bit_for_bit(room):
-    def run(seed: int) -> np.ndarray:
+    def run(seed: int) -> tuple[np.ndarray, np.ndarray]:
         r = fly_waypoints(room, load_settings(None, [f"run.seed={seed}"]), np.array([[2.5, 3.0, 1.0]]), max_time_s=8)
-        return np.hstack([r.trajectory, r.estimate])
+        return r.trajectory, r.estimate
 
-    a, b, c = run(5), run(5), run(6)
+    (a, ea), (b, eb), (c, _) = run(5), run(5), run(6)
     assert a.shape == b.shape and np.array_equal(a, b)
+    assert ea.shape == eb.shape and np.array_equal(ea, eb)
     assert not np.array_equal(a[:, 1:4], c[:, 1:4])
 
 
