@@ -200,3 +200,18 @@ def test_arming_needs_vision_and_vision_loss_lands(room):
     p = sim.ground_truth().T_world_body[:3, 3]
     assert p[2] < 0.2  # on the floor
     assert np.linalg.norm(p[:2] - [room.spawn.x, room.spawn.y]) < 0.5  # where it believed it was
+
+
+def test_a_hard_landing_is_a_crash_and_a_gentle_one_is_not(room):
+    sim = Simulator(room, Settings().sim, seed=8, render=False)
+    place(sim, 2.0, 2.0, 2.5)  # motors off from 2.5 m: about 6.6 m/s at the floor
+    for _ in range(1200):
+        sim.step(np.zeros(4))
+        if sim.crash:
+            break
+    assert sim.crash is not None and sim.crash.reason.startswith("hard landing")
+    sim = Simulator(room, Settings().sim, seed=8, render=False)
+    place(sim, 2.0, 2.0, 0.2)  # a 7 cm drop
+    for _ in range(600):
+        sim.step(np.zeros(4))
+    assert sim.crash is None
