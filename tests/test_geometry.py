@@ -57,3 +57,9 @@ def test_optical_frame_axes():
     assert np.allclose(g.R_BODY_OPTICAL @ [0, 0, 1], [1, 0, 0])
     assert np.allclose(g.R_BODY_OPTICAL @ [1, 0, 0], [0, -1, 0])
     assert np.allclose(g.R_BODY_OPTICAL @ [0, 1, 0], [0, 0, -1])
+
+
+def test_cross3_matches_numpy():
+    rng = np.random.default_rng(4)
+    for a, b in rng.standard_normal((20, 2, 3)):
+        assert np.allclose(g.cross3(a, b), np.cross(a, b))

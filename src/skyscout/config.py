@@ -67,6 +67,14 @@ class VehicleConfig(_Block):
     hard_landing_speed_m_s: float = Field(1.5, gt=0)
 
 
+class DriftingOdometryConfig(_Block):
+    """The simulator's drifting odometry (ground truth + random walk); RTAB-Map F2M drifts ~1-2 % indoors."""
+
+    drift_m_per_sqrt_s: float = Field(0.003, ge=0)
+    yaw_drift_rad_per_sqrt_s: float = Field(0.0005, ge=0)
+    noise_m: float = Field(0.002, ge=0)
+
+
 class SimConfig(_Block):
     """The MuJoCo simulator: physics rate, sensors, vehicle."""
 
@@ -75,6 +83,7 @@ class SimConfig(_Block):
     rangefinder: RangefinderConfig = RangefinderConfig()
     imu: ImuConfig = ImuConfig()
     vehicle: VehicleConfig = VehicleConfig()
+    odometry: DriftingOdometryConfig = DriftingOdometryConfig()
     gl_backend: Literal["egl", "osmesa"] = "egl"
 
 

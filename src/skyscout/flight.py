@@ -80,18 +80,20 @@ def fly_waypoints(
     on_messages: Callable[[list[Message]], None] | None = None,
     hold_s: float = 1.0,
     max_time_s: float = 600.0,
-    vision_rate_hz: float = 30.0,
+    vision_rate_hz: float | None = None,
 ) -> FlightResult:
     """Take off, visit each waypoint (facing along the leg), hold ``hold_s`` at each, land.
 
     ``on_messages`` receives every step's sensor messages plus ground truth (for recording).
+    Vision poses go to the autopilot at ``vision_rate_hz`` (default: the camera rate, as from visual odometry).
     """
     wps = np.asarray(waypoints_m, dtype=np.float64)
     if wps.ndim != 2 or wps.shape[1] != 3 or len(wps) == 0:
         raise InputError("waypoints must be an (N, 3) array")
     sim = Simulator(scene, settings.sim, settings.run.seed, render=render)
     ap = SimAutopilot(settings.autopilot, settings.sim.vehicle)
-    vision_every = steps_per_sample(settings.sim.physics_rate_hz, vision_rate_hz, "vision pose")
+    vision_hz = settings.sim.camera.rate_hz if vision_rate_hz is None else vision_rate_hz
+    vision_every = steps_per_sample(settings.sim.physics_rate_hz, vision_hz, "vision pose")
     record_every = max(1, round(settings.sim.physics_rate_hz / 50.0))  # ground truth logged at 50 Hz
     traj, est = [], []
     index, held, reached, max_hold_err = -1, 0.0, 0, 0.0

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from skyscout.geometry import cross3
+
 from skyscout.autopilot.estimator import GRAVITY_M_S2
 from skyscout.config import AutopilotConfig, VehicleConfig
 from skyscout.sim.vehicle import Mixer
@@ -69,15 +71,15 @@ class CascadedController:
         # desired attitude from thrust direction and yaw (Lee et al. 2010)
         z_d = force / np.linalg.norm(force)
         x_c = np.array([math.cos(self.yaw_setpoint_rad), math.sin(self.yaw_setpoint_rad), 0.0])
-        y_d = np.cross(z_d, x_c)
+        y_d = cross3(z_d, x_c)
         y_d /= np.linalg.norm(y_d)
-        R_d = np.column_stack([np.cross(y_d, z_d), y_d, z_d])
+        R_d = np.column_stack([cross3(y_d, z_d), y_d, z_d])
         e_R = 0.5 * _vee(R_d.T @ R_world_body - R_world_body.T @ R_d)
         omega_cmd = -c.att_gain * e_R
         omega_cmd[:2] = np.clip(omega_cmd[:2], -3.0, 3.0)
         yaw_rate_max = math.radians(c.max_yaw_rate_deg_s)
         omega_cmd[2] = float(np.clip(omega_cmd[2], -yaw_rate_max, yaw_rate_max))
-        torque = self.J @ (c.rate_gain * (omega_cmd - omega_body)) + np.cross(omega_body, self.J @ omega_body)
+        torque = self.J @ (c.rate_gain * (omega_cmd - omega_body)) + cross3(omega_body, self.J @ omega_body)
         thrust = float(force @ R_world_body[:, 2])
         self.last_thrust_n = thrust
         return self.mixer.mix(thrust, torque)

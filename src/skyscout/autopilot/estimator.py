@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from skyscout.geometry import cross3
+
 from skyscout.messages import ImuSample, PoseEstimate
 
 GRAVITY_M_S2 = 9.80665
@@ -79,7 +81,7 @@ class NavEstimator:
         if abs(n - GRAVITY_M_S2) < 0.5:
             up_meas = a / n
             up_est = self.R_world_body.T[:, 2]
-            self.R_world_body = self.R_world_body @ so3_exp(self._k_grav * np.cross(up_est, up_meas))
+            self.R_world_body = self.R_world_body @ so3_exp(self._k_grav * cross3(up_est, up_meas))
         acc_world = self.R_world_body @ a - np.array([0.0, 0.0, GRAVITY_M_S2])
         F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
         B = np.array([0.5 * dt * dt, dt, 0.0])

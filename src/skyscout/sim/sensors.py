@@ -68,6 +68,17 @@ def intrinsics_for(cfg: CameraConfig) -> CameraIntrinsics:
     return CameraIntrinsics(cfg.width, cfg.height, f, f, (cfg.width - 1) / 2, (cfg.height - 1) / 2)
 
 
+def _cheaper_texture_filtering(ctx: mujoco.MjrContext) -> None:
+    """Bilinear within the nearest mip level instead of trilinear: -2.2 ms a 640x480 frame on one core
+    (llvmpipe), no loss of GFTT corners (benchmarks/sim_realtime.py, tests/test_scene.py)."""
+    from OpenGL import GL  # PyOpenGL ships with mujoco; imported late, after the GL platform is chosen
+
+    for tex in ctx.texture[: ctx.ntexture]:
+        GL.glBindTexture(GL.GL_TEXTURE_2D, int(tex))
+        GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR_MIPMAP_NEAREST)
+    GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+
+
 class RgbdCamera:
     """Colour and depth in one OpenGL pass (mjr_render + mjr_readPixels), no shadows, no anti-aliasing."""
 
@@ -82,6 +93,7 @@ class RgbdCamera:
         self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._ctx)
         self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR  # reversed Z: precise far away
+        _cheaper_texture_filtering(self._ctx)
         self._scene = mujoco.MjvScene(model, maxgeom=2000)
         self._opt = mujoco.MjvOption()
         self._opt.geomgroup[VEHICLE_GEOM_GROUP] = 0  # the camera does not see its own airframe
