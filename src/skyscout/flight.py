@@ -18,7 +18,7 @@ from skyscout.autopilot.base import FlightMode
 from skyscout.autopilot.sim import SimAutopilot
 from skyscout.config import Settings
 from skyscout.errors import InputError
-from skyscout.messages import ImuSample, Message, PoseEstimate
+from skyscout.messages import GroundTruth, ImuSample, Message, PoseEstimate
 from skyscout.runs import RunFolder
 from skyscout.sim.scene import Scene
 from skyscout.sim.world import Simulator, steps_per_sample
@@ -70,6 +70,109 @@ def _yaw_towards(frm: np.ndarray, to: np.ndarray, default: float) -> float:
     return math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > 0.3 else default
 
 
+VisionSource = Callable[[GroundTruth], PoseEstimate | None]
+
+
+def groundtruth_vision(gt: GroundTruth) -> PoseEstimate:
+    """The simulator test mode: the vision pose is the exact ground truth."""
+    return PoseEstimate(gt.t, gt.T_world_body)
+
+
+@dataclass
+class StepOutput:
+    """One physics step: the sensor messages due, the vision pose sent (if any), and ground truth when it was
+    computed this step (vision or log steps); ``SimFlight.groundtruth()`` gives it on any step."""
+
+    messages: list[Message]
+    vision: PoseEstimate | None
+    groundtruth: GroundTruth | None
+
+
+class SimFlight:
+    """The plumbing every simulated flight shares: simulator <-> flight controller, vision, logs, crash.
+
+    Scripts (waypoints, paths, missions) call ``step()`` and command ``autopilot``; this class owns no script.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        settings: Settings,
+        *,
+        run: RunFolder | None = None,
+        render: bool = False,
+        vision: VisionSource = groundtruth_vision,
+        vision_rate_hz: float | None = None,
+        profile: bool = False,
+    ) -> None:
+        self.sim = Simulator(scene, settings.sim, settings.run.seed, render=render, profile=profile)
+        self.autopilot = SimAutopilot(settings.autopilot, settings.sim.vehicle)
+        self.run = run
+        self._vision = vision
+        vision_hz = settings.sim.camera.rate_hz if vision_rate_hz is None else vision_rate_hz
+        self._vision_every = steps_per_sample(settings.sim.physics_rate_hz, vision_hz, "vision pose")
+        self._record_every = max(1, round(settings.sim.physics_rate_hz / 50.0))  # trajectories at 50 Hz
+        self.trajectory: list[list[float]] = []
+        self.estimate: list[list[float]] = []
+
+    @property
+    def t(self) -> float:
+        return self.sim.t
+
+    def step(self) -> StepOutput:
+        sim, ap = self.sim, self.autopilot
+        msgs = sim.step(ap.motors_n)  # physics with the motor commands of the last IMU sample
+        k = sim.step_index
+        gt = sim.ground_truth() if (k % self._vision_every == 0 or k % self._record_every == 0) else None
+        pose = None
+        if k % self._vision_every == 0:
+            pose = self._vision(gt)  # the stack's pose (None when lost: never sent)
+            if pose is not None:
+                ap.send_vision_pose(pose)
+        for m in msgs:
+            if isinstance(m, ImuSample):
+                ap.on_imu(m)  # the flight controller runs on its IMU
+        if sim.step_index % self._record_every == 0:
+            self.trajectory.append([gt.t, *gt.T_world_body[:3, 3]])
+            if ap.estimator.initialised:
+                self.estimate.append([gt.t, *ap.estimator.position_m])
+            if self.run is not None:
+                self.run.pose(gt.t, gt.T_world_body)
+        for e in ap.drain_events():
+            log.info("t=%.2f %s %s", e.t, e.kind, e.detail)
+            self.event(e.t, e.kind, detail=e.detail)
+        if sim.crash is not None and sim.crash.t == sim.t:
+            log.warning("crash at t=%.2f: %s", sim.crash.t, sim.crash.reason)
+            self.event(sim.crash.t, "crash", reason=sim.crash.reason, position_m=list(sim.crash.position_m))
+        return StepOutput(msgs, pose, gt)
+
+    def groundtruth(self, out: StepOutput) -> GroundTruth:
+        """This step's ground truth (reusing the one already computed)."""
+        return out.groundtruth if out.groundtruth is not None else self.sim.ground_truth()
+
+    def event(self, t: float, kind: str, **fields) -> None:
+        if self.run is not None:
+            self.run.event(t, kind, **fields)
+
+    def close(self) -> None:
+        self.sim.close()
+
+    def result(self, reached: int, total: int, landed: bool, max_hold_err: float = 0.0) -> FlightResult:
+        crash = self.sim.crash
+        return FlightResult(
+            duration_s=self.sim.t,
+            crashed=crash is not None,
+            crash_reason=None if crash is None else crash.reason,
+            waypoints_reached=reached,
+            waypoints_total=total,
+            landed=landed and crash is None and self.autopilot.mode == FlightMode.DISARMED,
+            trajectory=np.array(self.trajectory).reshape(-1, 4),
+            estimate=np.array(self.estimate).reshape(-1, 4),
+            run_dir=None if self.run is None else self.run.path,
+            max_hold_error_m=max_hold_err,
+        )
+
+
 def fly_waypoints(
     scene: Scene,
     settings: Settings,
@@ -84,94 +187,51 @@ def fly_waypoints(
 ) -> FlightResult:
     """Take off, visit each waypoint (facing along the leg), hold ``hold_s`` at each, land.
 
-    ``on_messages`` receives every step's sensor messages plus ground truth (for recording).
+    ``on_messages`` receives each step's sensor messages plus that step's ground truth (for recording).
     Vision poses go to the autopilot at ``vision_rate_hz`` (default: the camera rate, as from visual odometry).
     """
     wps = np.asarray(waypoints_m, dtype=np.float64)
     if wps.ndim != 2 or wps.shape[1] != 3 or len(wps) == 0:
         raise InputError("waypoints must be an (N, 3) array")
-    sim = Simulator(scene, settings.sim, settings.run.seed, render=render)
-    ap = SimAutopilot(settings.autopilot, settings.sim.vehicle)
-    vision_hz = settings.sim.camera.rate_hz if vision_rate_hz is None else vision_rate_hz
-    vision_every = steps_per_sample(settings.sim.physics_rate_hz, vision_hz, "vision pose")
-    record_every = max(1, round(settings.sim.physics_rate_hz / 50.0))  # ground truth logged at 50 Hz
-    traj, est = [], []
+    flight = SimFlight(scene, settings, run=run, render=render, vision_rate_hz=vision_rate_hz)
+    ap = flight.autopilot
     index, held, reached, max_hold_err = -1, 0.0, 0, 0.0
     phase = "preflight"
     yaw = math.radians(scene.spawn.yaw_deg)
     try:
-        while sim.t < max_time_s:
-            msgs = sim.step(ap.motors_n)
-            k = sim.step_index
-            gt = sim.ground_truth() if (k % vision_every == 0 or k % record_every == 0 or on_messages) else None
-            if k % vision_every == 0:
-                ap.send_vision_pose(PoseEstimate(gt.t, gt.T_world_body))
-            for m in msgs:
-                if isinstance(m, ImuSample):
-                    ap.on_imu(m)
-            if on_messages is not None:
-                on_messages(msgs + [gt])
-            if k % record_every == 0:
-                traj.append([gt.t, *gt.T_world_body[:3, 3]])
-                if ap.estimator.initialised:
-                    est.append([gt.t, *ap.estimator.position_m])
-                if run is not None:
-                    run.pose(gt.t, gt.T_world_body)
-            state = ap.state()
-            for e in state.events:
-                log.info("t=%.2f %s %s", e.t, e.kind, e.detail)
-                if run is not None:
-                    run.event(e.t, e.kind, detail=e.detail)
-            if sim.crash is not None:
-                log.warning("crash at t=%.2f: %s", sim.crash.t, sim.crash.reason)
-                if run is not None:
-                    run.event(sim.crash.t, "crash", reason=sim.crash.reason, position_m=list(sim.crash.position_m))
+        while flight.t < max_time_s:
+            out = flight.step()
+            if on_messages is not None and out.messages:
+                on_messages(out.messages + [flight.groundtruth(out)])
+            if flight.sim.crash is not None:
                 break
-            # --- the script ---
-            if phase == "preflight" and sim.t >= 0.5:
+            if phase == "preflight" and flight.t >= 0.5:
                 ap.arm()
                 ap.takeoff(float(wps[0, 2]))
-                if run is not None:
-                    run.event(sim.t, "takeoff", altitude_m=float(wps[0, 2]))
+                flight.event(flight.t, "takeoff", altitude_m=float(wps[0, 2]))
                 phase, index = "takeoff", -1
             elif phase in ("takeoff", "waypoints") and ap.at_target():
                 if phase == "waypoints":
-                    err = float(np.linalg.norm(gt.T_world_body[:3, 3] - wps[index])) if gt is not None else 0.0
+                    err = float(np.linalg.norm(flight.groundtruth(out).T_world_body[:3, 3] - wps[index]))
                     max_hold_err = max(max_hold_err, err)
-                held += sim.dt
+                held += flight.sim.dt
                 if held >= (hold_s if phase == "waypoints" else 0.5):
                     held = 0.0
                     if phase == "waypoints":
                         reached += 1
-                        if run is not None:
-                            run.event(sim.t, "waypoint", index=index, position_m=wps[index].tolist())
+                        flight.event(flight.t, "waypoint", index=index, position_m=wps[index].tolist())
                     index += 1
                     if index >= len(wps):
                         ap.land()
                         phase = "land"
                     else:
-                        here = ap.estimator.position_m
-                        yaw = _yaw_towards(here, wps[index], yaw)
+                        yaw = _yaw_towards(ap.estimator.position_m, wps[index], yaw)
                         ap.goto(wps[index], yaw)
                         phase = "waypoints"
             elif phase in ("takeoff", "waypoints"):
                 held = 0.0
-            if phase == "land" and ap.mode == FlightMode.DISARMED:
-                break
             if phase != "preflight" and ap.mode == FlightMode.DISARMED:
                 break
     finally:
-        sim.close()
-    crash = sim.crash
-    return FlightResult(
-        duration_s=sim.t,
-        crashed=crash is not None,
-        crash_reason=None if crash is None else crash.reason,
-        waypoints_reached=reached,
-        waypoints_total=len(wps),
-        landed=ap.mode == FlightMode.DISARMED and crash is None and phase == "land",
-        trajectory=np.array(traj).reshape(-1, 4),
-        estimate=np.array(est).reshape(-1, 4),
-        run_dir=None if run is None else run.path,
-        max_hold_error_m=max_hold_err,
-    )
+        flight.close()
+    return flight.result(reached, len(wps), landed=phase == "land", max_hold_err=max_hold_err)

@@ -76,8 +76,15 @@ class SimAutopilot:
             return
         self.estimator.update_vision(pose)
 
+    def drain_events(self) -> list[AutopilotEvent]:
+        """Events since the last call (cheap: the runner calls it every step)."""
+        if not self._events:
+            return []
+        events, self._events = self._events, []
+        return events
+
     def state(self) -> AutopilotState:
-        events, self._events = tuple(self._events), []
+        events = tuple(self.drain_events())
         return AutopilotState(
             t=self._t,
             mode=self.mode,

@@ -72,7 +72,6 @@ class HoughAccumulator:
             grid = np.stack([np.cos(T) * np.sin(P), np.sin(T) * np.sin(P), np.cos(P)], axis=-1)  # eq. 3
             valid = np.ones(T.shape, dtype=bool)
             self._periodic0 = True
-            self._vertical_cell = (0, 0)  # phi = 0
         else:
             s = math.sin(math.radians(c.cone_deg))
             m = int(math.floor(s / step + 1e-9))
@@ -82,7 +81,6 @@ class HoughAccumulator:
             W = np.sqrt(np.clip(1.0 - U * U - V * V, 0.0, None))
             grid = np.stack([U, V, W], axis=-1)
             self._periodic0 = False
-            self._vertical_cell = (m, m)
         self.grid = grid  # (A, B, 3) unit normals
         self.n_rho = int(round((c.rho_max_m - c.rho_min_m) / c.rho_step_m))
         if self.n_rho < 1:
@@ -144,16 +142,3 @@ class HoughAccumulator:
         a, b, c = np.unravel_index(int(np.argmax(block)), block.shape)
         cell = (int(rows[a]), int(j + b), int(k + c))
         return HoughPeak(self._plane_of(*cell), int(block[a, b, c]), int(S[i, j, k]), cell)
-
-    def vertical_peak(self) -> Plane | None:
-        """The level plane of the vertical normal's rho column (same window rule): a z histogram's mode."""
-        if self.n_points <= 0:
-            return None
-        col = self.counts[self._vertical_cell]
-        w = self.window[2]
-        sums = np.convolve(col, np.ones(w, dtype=np.int64), mode="valid")
-        k0 = int(np.argmax(sums))
-        k = k0 + int(np.argmax(col[k0 : k0 + w]))
-        if col[k] == 0:
-            return None
-        return self._plane_of(*self._vertical_cell, k)

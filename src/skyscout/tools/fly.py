@@ -11,7 +11,7 @@ import numpy as np
 from skyscout.config import Settings
 from skyscout.errors import InputError
 from skyscout.flight import fly_waypoints, parse_waypoints
-from skyscout.messages import GroundTruth, Message
+from skyscout.messages import Message
 from skyscout.report.trajectory import plot_trajectory
 from skyscout.runs import RunFolder
 from skyscout.sim.groundtruth import occupancy_grid
@@ -32,12 +32,11 @@ def default_waypoints(scene: Scene) -> np.ndarray:
 
 
 def recorder(write: Callable[[Message], None]) -> Callable[[list[Message]], None]:
-    """A flight callback that records every sensor message, and ground truth on each sensor step (>= IMU rate)."""
+    """A flight callback that records each sensor step's messages with its ground truth (>= IMU rate)."""
 
     def on_messages(msgs: list[Message]) -> None:
-        if any(not isinstance(m, GroundTruth) for m in msgs):
-            for m in msgs:
-                write(m)
+        for m in msgs:
+            write(m)
 
     return on_messages
 
