@@ -116,6 +116,40 @@ def sim_scenes(as_json: JsonOpt = False) -> None:
             typer.echo(n)
 
 
+@app.command("height-test")
+def height_test(
+    test: Annotated[str, typer.Option("--test", help="1-5, a list like 1,3, or 'all'.")] = "all",
+    runs: Annotated[int, typer.Option(min=1, max=1000, help="Seeded runs per test.")] = 30,
+    seed: Annotated[int, typer.Option(min=0, help="First seed (runs use seed .. seed+runs-1).")] = 0,
+    mode: Annotated[str, typer.Option(help="'default' (ours) or 'paper' (the dissertation's method).")] = "default",
+    baseline: Annotated[
+        Optional[str], typer.Option(help="'ransac': also run a RANSAC plane fit on the same flights.")
+    ] = None,
+    workers: Annotated[int, typer.Option(min=1, max=64, help="Parallel processes.")] = 1,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """The five height tests of §5.2.1 (Table 2, Figures 28-29) on the height-course scene."""
+    from skyscout.errors import InputError
+    from skyscout.experiments.height_tests import parse_tests
+    from skyscout.tools.height_test import run_height_tests
+
+    if mode not in ("default", "paper"):
+        raise InputError(f"--mode must be 'default' or 'paper', not '{mode}'")
+    if baseline not in (None, "ransac"):
+        raise InputError(f"--baseline must be 'ransac', not '{baseline}'")
+    settings = _settings(config, set_, None)
+    result = run_height_tests(
+        parse_tests(test), runs, seed, settings, mode, ["hough"] + ([baseline] if baseline else []), workers
+    )
+    if as_json:  # one JSON document: {"run_dir": ..., "tests": [one object per test and plane estimator]}
+        typer.echo(json.dumps({"run_dir": result["run_dir"], "tests": result["results"]}))
+    else:
+        typer.echo(result["table"])
+        typer.echo(f"run folder: {result['run_dir']}")
+
+
 def main() -> None:
     """Entry point: known failures become one line on stderr and exit code 2."""
     try:

@@ -10,13 +10,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError
 
+from skyscout.configbase import ConfigBlock as _Block
 from skyscout.errors import ConfigError
-
-
-class _Block(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+from skyscout.height.config import HeightConfig
 
 
 class CameraConfig(_Block):
@@ -119,6 +117,7 @@ class Settings(_Block):
 
     sim: SimConfig = SimConfig()
     autopilot: AutopilotConfig = AutopilotConfig()
+    height: HeightConfig = HeightConfig()
     run: RunConfig = RunConfig()
 
 

@@ -16,7 +16,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from skyscout.config import _Block
+from skyscout.configbase import ConfigBlock as _Block
 
 
 class HoughConfig(_Block):
@@ -52,7 +52,7 @@ class HeightKalmanConfig(_Block):
     cv_accel_psd_m2_s3: float = Field(0.5, gt=0.0)  # constant-velocity model: white acceleration
     range_std_m: float = Field(0.003, gt=0.0)  # VL53L1X "a few mm" (sim.rangefinder.noise_std_m)
     odometry_std_m: float = Field(0.01, gt=0.0)  # vertical odometry noise (autopilot.vision_noise_m)
-    odometry_bias_tau_s: float = Field(2.0, gt=0.0)  # odometry-vs-rangefinder offset tracking time constant
+    odometry_bias_tau_s: float = Field(1.0, gt=0.0)  # odometry-vs-rangefinder offset tracking time constant
     initial_velocity_std_m_s: float = Field(0.5, gt=0.0)
     gravity_m_s2: float = Field(9.80665, gt=9.0, lt=10.5)  # standard gravity (MuJoCo's default is 9.81)
 
@@ -76,8 +76,10 @@ class HeightConfig(_Block):
     refine: bool = True  # least-squares fit of the inliers near the peak plane (sub-bin accuracy)
     refine_band_m: float = Field(0.15, gt=0.0)  # first inlier band around the Hough plane
     refine_tight_band_m: float = Field(0.03, gt=0.0)  # second band around the first fit
-    prior_tilt_std_deg: float = Field(5.0, gt=0.0)  # level-floor prior on the fitted slopes
+    prior_tilt_std_deg: float = Field(2.0, gt=0.0)  # level-floor prior on the fitted slopes
     odometry_carry: bool = True  # §5.2.1 fix: odometry height above the plane carries rejected samples
+    innovation_gate_sigma: float = Field(4.0, ge=0.0)  # reject samples this far from the prediction (0 = off)
+    gate_reset_samples: int = Field(25, ge=1)  # this many gated in a row, odometry not agreeing: restart
     hough: HoughConfig = HoughConfig()
     ransac: RansacConfig = RansacConfig()
     kalman: HeightKalmanConfig = HeightKalmanConfig()
@@ -98,6 +100,7 @@ class HeightConfig(_Block):
                 takeoff_prior=False,
                 refine=False,
                 odometry_carry=False,
+                innovation_gate_sigma=0.0,
                 hough=paper_hough,
             )
         )

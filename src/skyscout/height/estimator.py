@@ -28,6 +28,7 @@ log = logging.getLogger(__name__)
 _BEAM_BODY = np.array([0.0, 0.0, -1.0])  # the rangefinder looks down the body z axis
 _MAX_EXTRAPOLATION_S = 0.1  # pose extrapolation beyond the newest odometry sample
 _IMU_QUEUE_S = 0.5  # IMU samples wait this long for a rangefinder sample before being integrated
+_MAX_IMU_HALF_PERIOD_S = 0.025
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,6 +54,7 @@ class HeightStats:
 
     accepted: int = 0
     rejected_above_plane: int = 0
+    rejected_innovation: int = 0  # on the floor plane but > gate sigmas from the prediction (object edge)
     carried_by_odometry: int = 0  # rejected samples whose odometry height reached the filter instead
     nan: int = 0
     negative: int = 0
@@ -98,12 +100,18 @@ class HeightEstimator:
         self._offset = np.asarray(c.rangefinder_offset_m, dtype=np.float64)
         self._poses: deque[_Pose] = deque(maxlen=2)
         self._reset_counter: int | None = None
-        self._imu: deque[tuple[float, np.ndarray]] = deque()
+        self._imu: deque[tuple[float, np.ndarray]] = deque()  # (time it takes over, world acceleration)
+        self._imu_t = -math.inf  # newest IMU sample
         self._accel_pending = math.nan  # IMU input that arrived before the filter started
         self._t = -math.inf  # filter time
         self._t_range = -math.inf  # last rangefinder sample handled
         self._odo_bias = 0.0  # filter height - odometry height, tracked on accepted samples
         self._odo_bias_t = math.nan
+        self._odo_bias_xy = np.zeros(2)
+        self._gated_run = 0  # consecutive samples refused by the innovation gate
+        # height error from the plane's slope error: common to consecutive samples, so the filter must
+        # not average it away; it is added to the published variance ("consider" covariance)
+        self._plane_var = 0.0
         self._g = np.array([0.0, 0.0, c.kalman.gravity_m_s2])
 
     # ------------------------------------------------------------------ inputs
@@ -128,7 +136,11 @@ class HeightEstimator:
             self.stats.imu_dropped += 1
             return
         a_world = self._poses[-1].R @ imu.accel_m_s2 - self._g
-        self._imu.append((imu.t, a_world))
+        # a sample stands for the interval centred on it: switch to it half a period early (a plain
+        # zero-order hold from t_i lags the acceleration by half a sample)
+        half = min(0.5 * (imu.t - self._imu_t), _MAX_IMU_HALF_PERIOD_S) if self._imu_t < imu.t else 0.0
+        self._imu_t = imu.t
+        self._imu.append((max(imu.t - half, self._t), a_world))
         if imu.t - self._imu[0][0] > _IMU_QUEUE_S:  # no rangefinder for a while: integrate anyway
             self._advance(self._imu[0][0])
 
@@ -158,6 +170,9 @@ class HeightEstimator:
             self._carry(pose, plane)  # §5.2.1 fix: odometry height above the plane instead
             return self._publish(sample.t, plane, accepted=False)
         h, var = self._height_from_range(sample.range_m, pose, plane)  # vertical height above the plane
+        if self._gated(h, var, pose, plane):  # far from the prediction: a box's side, a glitch
+            self.stats.rejected_innovation += 1
+            return self._publish(sample.t, plane, accepted=False)
         started = not self.kalman.initialised
         self.kalman.update(h, var)  # §4.2.1: the observation (the first one starts the filter)
         if started and math.isfinite(self._accel_pending):
@@ -217,8 +232,12 @@ class HeightEstimator:
             return range_m - self._offset[2], sigma * sigma  # vertical beam, level floor
         n = plane.normal
         beam = pose.R @ _BEAM_BODY
+        lever = pose.R @ self._offset
         k = float(-(n @ beam)) / n[2]  # range -> vertical height: perpendicular distance / n_z
-        h = range_m * k - float(n @ (pose.R @ self._offset)) / n[2]  # sensor -> body origin
+        h = range_m * k - float(n @ lever) / n[2]  # sensor -> body origin
+        # the plane's slope uncertainty moves h by slope x the footprint's horizontal offset from the body
+        J = range_m * beam[:2] + lever[:2]
+        self._plane_var = float(J @ self.ground.slope_cov @ J)
         return h, (sigma * k) ** 2
 
     def _vertical_accel(self, a_world: np.ndarray) -> float:
@@ -232,9 +251,7 @@ class HeightEstimator:
         kf = self.kalman
         while self._imu and self._imu[0][0] <= t:
             t_i, a_world = self._imu.popleft()
-            if t_i < self._t:
-                self.stats.imu_dropped += 1
-                continue
+            t_i = max(t_i, self._t)
             if kf.initialised:
                 kf.predict(t_i - self._t)
                 kf.set_acceleration(self._vertical_accel(a_world))
@@ -245,16 +262,46 @@ class HeightEstimator:
             kf.predict(t - self._t)
         self._t = max(self._t, t)
 
-    def _carry(self, pose: _Pose, plane: Plane) -> None:
-        """While over an object: z_odometry - z_plane(x, y) is still the height above the floor."""
+    def _gated(self, h: float, var: float, pose: _Pose, plane: Plane | None) -> bool:
+        """Innovation gate; after a run of refusals that the odometry does not explain, restart on the range."""
+        g = self._cfg.innovation_gate_sigma
+        kf = self.kalman
+        if g <= 0.0 or not kf.initialised:
+            return False
+        if (h - kf.x[0]) ** 2 <= g * g * (kf.P[0, 0] + var + self._plane_var):
+            self._gated_run = 0
+            return False
+        self._gated_run += 1
+        odometry_agrees = plane is not None and self._carry(pose, plane)
+        if not odometry_agrees and self._gated_run >= self._cfg.gate_reset_samples:
+            log.info("height filter restarted after %d gated samples (h %.3f m)", self._gated_run, h)
+            kf.initialise(h, var, float(kf.x[1]))
+            self._gated_run = 0
+            return False
+        return True
+
+    def _carry(self, pose: _Pose, plane: Plane) -> bool:
+        """While over an object: z_odometry - z_plane(x, y) is still the height above the floor.
+
+        Returns whether that odometry height agrees with the filter's prediction (within the gate).
+        """
         if not self._cfg.odometry_carry or not self.kalman.initialised:
-            return
-        bias = self._odo_bias if math.isfinite(self._odo_bias_t) else 0.0
+            return False
+        learned = math.isfinite(self._odo_bias_t)
+        bias = self._odo_bias if learned else 0.0
         h = plane.height_above_m(pose.p) + bias
-        if math.isfinite(h):
-            sigma = self._cfg.kalman.odometry_std_m
-            self.kalman.update(h, sigma * sigma)
-            self.stats.carried_by_odometry += 1
+        if not math.isfinite(h):
+            return False
+        var = self._cfg.kalman.odometry_std_m ** 2
+        # the bias absorbed the plane's error where it was learned; a slope error grows with the distance
+        d = pose.p[:2] - (self._odo_bias_xy if learned else pose.p[:2])
+        self._plane_var = float(d @ self.ground.slope_cov @ d)
+        kf = self.kalman
+        g = self._cfg.innovation_gate_sigma
+        agrees = g <= 0.0 or (h - kf.x[0]) ** 2 <= g * g * (kf.P[0, 0] + var)
+        kf.update(h, var)
+        self.stats.carried_by_odometry += 1
+        return bool(agrees)
 
     def _track_odometry_bias(self, t: float, pose: _Pose, plane: Plane | None) -> None:
         """Low-pass the offset between the filter and the odometry's height (odometry drift, plane offset)."""
@@ -264,17 +311,17 @@ class HeightEstimator:
         if not math.isfinite(d):
             return
         if not math.isfinite(self._odo_bias_t):
-            self._odo_bias = d
+            self._odo_bias, self._odo_bias_xy = d, pose.p[:2].copy()
         else:
             alpha = min(1.0, (t - self._odo_bias_t) / self._cfg.kalman.odometry_bias_tau_s)
             self._odo_bias += alpha * (d - self._odo_bias)
+            self._odo_bias_xy += alpha * (pose.p[:2] - self._odo_bias_xy)  # where it was learned
         self._odo_bias_t = t
 
     def _publish(self, t: float, plane: Plane | None, accepted: bool) -> HeightEstimate | None:
         if not self.kalman.initialised:
             return None
         plane = plane or Plane.level(0.0)
-        self.estimate = HeightEstimate(
-            t, float(self.kalman.x[0]), float(self.kalman.P[0, 0]), plane.normal, plane.rho_m, accepted
-        )
+        var = float(self.kalman.P[0, 0]) + self._plane_var
+        self.estimate = HeightEstimate(t, float(self.kalman.x[0]), var, plane.normal, plane.rho_m, accepted)
         return self.estimate

@@ -19,7 +19,7 @@ import numpy as np
 
 from skyscout.height.config import HeightConfig
 from skyscout.height.hough import HoughAccumulator
-from skyscout.height.plane import Plane, PointBuffer, fit_plane_lsq
+from skyscout.height.plane import Plane, PlaneFit, PointBuffer, fit_plane_lsq
 from skyscout.height.ransac import RansacPlaneEstimator
 
 
@@ -37,6 +37,7 @@ class GroundPlane:
         self._origin: np.ndarray | None = None  # spread sums are taken about the first point
         self._sums = np.zeros(6)  # n, sx, sy, sxx, sxy, syy
         self._plane: Plane | None = None
+        self.slope_cov = np.zeros((2, 2))  # of the refined plane's slopes (dz/dx, dz/dy); 0 when unrefined
         self._t_plane = -math.inf
         self.source = "none"  # where the last plane came from: prior / hough / ransac
         self._noise_m = math.hypot(c.kalman.range_std_m, c.kalman.odometry_std_m)
@@ -78,10 +79,11 @@ class GroundPlane:
         if self._plane is not None and t - self._t_plane < c.plane_period_s:
             return self._plane
         ref = self._reference()
-        if ref is not None and c.refine:
-            ref = self._refine(ref)
-        if ref is not None:
-            self._plane, self._t_plane = ref, t
+        if ref is None:
+            return self._plane
+        fit = self._refine(ref) if c.refine else None
+        self._plane, self._t_plane = (fit.plane if fit else ref), t
+        self.slope_cov = fit.slope_cov if fit else np.zeros((2, 2))
         return self._plane
 
     def _reference(self) -> Plane | None:
@@ -95,18 +97,16 @@ class GroundPlane:
             return None if peak is None or peak.votes == 0 else peak.plane
         return self.backend.plane()
 
-    def _refine(self, ref: Plane) -> Plane:
+    def _refine(self, ref: Plane) -> PlaneFit | None:
         c = self.config
         P = self._points.points()
         tilt = math.radians(c.prior_tilt_std_deg)
-        plane = ref
+        plane, fit = ref, None
         for band in (c.refine_band_m, c.refine_tight_band_m):
             n = plane.normal
             inliers = np.abs(P @ n - plane.rho_m) <= band * n[2]  # vertical distance <= band
             if np.count_nonzero(inliers) < 3:
                 break
-            fit = fit_plane_lsq(P[inliers], tilt, self._noise_m)
-            if fit is None:
-                break
-            plane = fit
-        return plane
+            fit = fit_plane_lsq(P[inliers], tilt, self._noise_m) or fit
+            plane = fit.plane if fit else plane
+        return fit

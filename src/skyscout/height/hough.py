@@ -37,14 +37,15 @@ class HoughPeak:
     cell: tuple[int, int, int]  # (normal axis 0, normal axis 1, rho) index
 
 
-def _box_sums(counts: np.ndarray, window: tuple[int, int, int], periodic0: bool) -> np.ndarray:
-    """Sums over ``window`` consecutive cells along each axis; out[i, j, k] = sum of the box starting there.
+def _box_reduce(counts: np.ndarray, window: tuple[int, int, int], periodic0: bool, op: str) -> np.ndarray:
+    """Sum (or max) over ``window`` consecutive cells along each axis; out[i, j, k] is the box starting there.
 
-    Adding shifted slices beats cumsum here (13.7 vs 36.8 ms on the paper's 2.6 M cells).
+    Adding shifted slices beats cumsum here (13.7 vs 36.8 ms for the sum over the paper's 2.6 M cells).
     """
     S = counts
     if periodic0 and window[0] > 1:
         S = np.concatenate([S, S[: window[0] - 1]], axis=0)  # theta wraps at 360 deg
+    combine = np.add if op == "sum" else np.maximum
     for ax, w in enumerate(window):
         if w == 1:
             continue
@@ -54,7 +55,7 @@ def _box_sums(counts: np.ndarray, window: tuple[int, int, int], periodic0: bool)
         out = S[tuple(idx)].copy()
         for i in range(1, w):
             idx[ax] = slice(i, i + n)
-            out += S[tuple(idx)]
+            combine(out, S[tuple(idx)], out=out)
         S = out
     return S
 
@@ -103,10 +104,11 @@ class HoughAccumulator:
         return int(self._normals.shape[0])
 
     def _cells(self, p_world: np.ndarray) -> np.ndarray:
-        rho = self._normals @ np.asarray(p_world, dtype=np.float64)  # eq. 3 for every normal at once
-        k = np.floor((rho - self.config.rho_min_m) * self._inv_step).astype(np.intp)
-        ok = (k >= 0) & (k < self.n_rho)
-        return self._base[ok] + k[ok]  # one cell per normal: indices are unique, so += is safe
+        u = self._normals @ np.asarray(p_world, dtype=np.float64)  # eq. 3 for every normal at once
+        u -= self.config.rho_min_m
+        u *= self._inv_step  # rho in cells
+        ok = (u >= 0.0) & (u < self.n_rho)
+        return self._base[ok] + u[ok].astype(np.intp)  # one cell per normal: unique, so += is safe
 
     def add_point(self, p_world: np.ndarray) -> None:
         """One point votes for every normal's rho cell."""
@@ -119,10 +121,13 @@ class HoughAccumulator:
         self.n_points -= 1
 
     def add_points(self, points_world: np.ndarray) -> None:
-        """(N, 3) points at once (a bincount: faster than N ``add_point`` calls for large N)."""
+        """(N, 3) points at once: one matrix product and a bincount per chunk of points."""
         P = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
-        for chunk in range(0, P.shape[0], 256):
-            idx = np.concatenate([self._cells(p) for p in P[chunk : chunk + 256]])
+        for i in range(0, P.shape[0], 64):
+            rho = P[i : i + 64] @ self._normals.T  # eq. 3, (chunk, G)
+            k = np.floor((rho - self.config.rho_min_m) * self._inv_step).astype(np.intp)
+            ok = (k >= 0) & (k < self.n_rho)
+            idx = (self._base[None, :] + k)[ok]
             self._flat += np.bincount(idx, minlength=self._flat.size).astype(np.int32)
         self.n_points += P.shape[0]
 
@@ -134,8 +139,16 @@ class HoughAccumulator:
         """§4.2.2: the window of the largest vote sum, then the highest cell inside it."""
         if self.n_points <= 0:
             return None
-        S = _box_sums(self.counts, self.window, self._periodic0)
-        i, j, k = np.unravel_index(int(np.argmax(S)), S.shape)
+        S = _box_reduce(self.counts, self.window, self._periodic0, "sum")
+        best = S == S.max()
+        if np.count_nonzero(best) > 1:
+            # several windows share the largest sum (a window holds at most one vote per normal, so a
+            # sharp peak fills many windows equally): take the one holding the highest cell
+            M = _box_reduce(self.counts, self.window, self._periodic0, "max")
+            flat = int(np.argmax(np.where(best, M, -1)))
+        else:
+            flat = int(np.argmax(best))
+        i, j, k = np.unravel_index(flat, S.shape)
         wa, wb, wk = self.window
         rows = np.arange(i, i + wa) % self.counts.shape[0]
         block = self.counts[rows, j : j + wb, k : k + wk]

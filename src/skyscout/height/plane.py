@@ -73,31 +73,40 @@ def plane_distance_m(a: Plane, b: Plane) -> float:
     return float(np.linalg.norm(a.foot_point_m - b.foot_point_m))
 
 
-def fit_plane_lsq(points_m: np.ndarray, prior_tilt_std_rad: float, noise_std_m: float) -> Plane | None:
+@dataclass(frozen=True, slots=True)
+class PlaneFit:
+    """A least-squares plane with the posterior covariance of its slopes (a, b) in z = c + a x + b y."""
+
+    plane: Plane
+    slope_cov: np.ndarray  # (2, 2)
+    residual_std_m: float
+    n_points: int
+
+
+def fit_plane_lsq(points_m: np.ndarray, prior_tilt_std_rad: float, noise_std_m: float) -> PlaneFit | None:
     """Least-squares plane z = c + a x + b y through (N, 3) points with a zero-mean prior on the slopes.
 
-    The prior (ridge term noise^2 / tilt^2) keeps the fit level along any horizontal direction the points
-    do not span, e.g. a vertical take-off (all points share one x, y) or a straight flight line; with
-    points spread over metres it weighs nothing. Vertical residuals: floors are within a few degrees of
-    level, where they equal the perpendicular ones to cos(tilt).
+    The prior (ridge term noise^2 / tan(tilt)^2) keeps the fit level along any horizontal direction the
+    points do not span, e.g. a vertical take-off (all points share one x, y) or a straight flight line;
+    with points spread over metres it weighs nothing. Vertical residuals: floors are within a few degrees
+    of level, where they equal the perpendicular ones to cos(tilt). ``noise_std_m`` is the points' noise
+    when there are too few points to measure it from the residuals.
     """
     P = np.asarray(points_m, dtype=np.float64)
-    if P.shape[0] < 1:
+    n = P.shape[0]
+    if n < 1:
         return None
     mean = P.mean(axis=0)
     d = P - mean
     lam = (noise_std_m / math.tan(prior_tilt_std_rad)) ** 2
-    Sxx = float(d[:, 0] @ d[:, 0]) + lam
-    Syy = float(d[:, 1] @ d[:, 1]) + lam
-    Sxy = float(d[:, 0] @ d[:, 1])
-    Sxz = float(d[:, 0] @ d[:, 2])
-    Syz = float(d[:, 1] @ d[:, 2])
-    det = Sxx * Syy - Sxy * Sxy
-    a = (Syy * Sxz - Sxy * Syz) / det
-    b = (Sxx * Syz - Sxy * Sxz) / det
-    # z - a x - b y = c  ->  n ~ (-a, -b, 1), rho = c
+    M = np.array([[d[:, 0] @ d[:, 0] + lam, d[:, 0] @ d[:, 1]], [d[:, 0] @ d[:, 1], d[:, 1] @ d[:, 1] + lam]])
+    Minv = np.linalg.inv(M)
+    a, b = Minv @ np.array([d[:, 0] @ d[:, 2], d[:, 1] @ d[:, 2]])
+    resid = d[:, 2] - a * d[:, 0] - b * d[:, 1]
+    sigma = float(np.sqrt(resid @ resid / (n - 3))) if n > 10 else noise_std_m
     c = mean[2] - a * mean[0] - b * mean[1]
-    return Plane(np.array([-a, -b, 1.0]), c)
+    # z - a x - b y = c  ->  n ~ (-a, -b, 1), rho = c
+    return PlaneFit(Plane(np.array([-a, -b, 1.0]), c), sigma * sigma * Minv, sigma, n)
 
 
 class PointBuffer:

@@ -71,31 +71,36 @@ class Trajectory:
     def duration_s(self) -> float:
         return float(self.t[-1])
 
-    def state(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Position, velocity, acceleration at ``t``."""
-        i = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 2))
-        T = self.t[i + 1] - self.t[i]
-        tau = float(np.clip((t - self.t[i]) / T, 0.0, 1.0))
-        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    def state(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration at ``t`` (scalar -> (3,), (N,) -> (N, 3))."""
+        tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        i = np.clip(np.searchsorted(self.t, tt, side="right") - 1, 0, len(self.t) - 2)
+        T = (self.t[i + 1] - self.t[i])[:, None]
+        tau = np.clip((tt[:, None] - self.t[i][:, None]) / T, 0.0, 1.0)
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5  # minimum jerk, rest to rest
         ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / T
         dds = (60 * tau - 180 * tau**2 + 120 * tau**3) / T**2
         d = self.p[i + 1] - self.p[i]
         p, v, a = self.p[i] + d * s, d * ds, d * dds
         for amp, f in self.wobble:
             w = 2 * math.pi * f
-            p = p + np.array([0.0, 0.0, amp * math.sin(w * t)])
-            v = v + np.array([0.0, 0.0, amp * w * math.cos(w * t)])
-            a = a + np.array([0.0, 0.0, -amp * w * w * math.sin(w * t)])
+            p[:, 2] += amp * np.sin(w * tt)
+            v[:, 2] += amp * w * np.cos(w * tt)
+            a[:, 2] -= amp * w * w * np.sin(w * tt)
+        if np.ndim(t) == 0:
+            return p[0], v[0], a[0]
         return p, v, a
 
     def attitude(self, a: np.ndarray, g: float) -> np.ndarray:
-        """Body z along the thrust (a + g z), body x towards ``yaw_rad``."""
-        zb = a + np.array([0.0, 0.0, g])
-        zb /= np.linalg.norm(zb)
+        """Body z along the thrust (a + g z), body x towards ``yaw_rad``; (3,) -> (3, 3), (N, 3) -> (N, 3, 3)."""
+        A = np.atleast_2d(a)
+        zb = A + np.array([0.0, 0.0, g])
+        zb /= np.linalg.norm(zb, axis=1, keepdims=True)
         xc = np.array([math.cos(self.yaw_rad), math.sin(self.yaw_rad), 0.0])
         yb = np.cross(zb, xc)
-        yb /= np.linalg.norm(yb)
-        return np.column_stack([np.cross(yb, zb), yb, zb])
+        yb /= np.linalg.norm(yb, axis=1, keepdims=True)
+        R = np.stack([np.cross(yb, zb), yb, zb], axis=-1)
+        return R[0] if np.ndim(a) == 1 else R
 
 
 @dataclass
@@ -134,41 +139,35 @@ def simulate_flight(
     def times(rate: float) -> np.ndarray:
         return np.arange(0.0, T + 1e-9, 1.0 / rate)
 
-    for t in times(pose_rate_hz):
-        p, _, a = trajectory.state(t)
-        R = trajectory.attitude(a, gravity_m_s2)
-        p_meas = p + pose_std_m * rng.standard_normal(3)
-        msgs.append((t, 0, PoseEstimate(t, make_T(R, p_meas))))
-    for t in times(imu_rate_hz):
-        p, _, a = trajectory.state(t)
-        R = trajectory.attitude(a, gravity_m_s2)
-        f = R.T @ (a + np.array([0.0, 0.0, gravity_m_s2])) + accel_std_m_s2 * rng.standard_normal(3)
-        msgs.append((t, 1, ImuSample(t, np.zeros(3), f)))
-    rt, heights, objects, positions = [], [], [], []
-    floor = scene.floor
-    for t in times(range_rate_hz):
-        p, _, a = trajectory.state(t)
-        R = trajectory.attitude(a, gravity_m_s2)
-        origin, beam = p + R @ offset, -R[:, 2]
+    g = np.array([0.0, 0.0, gravity_m_s2])
+    tp = times(pose_rate_hz)
+    p, _, a = trajectory.state(tp)
+    R = trajectory.attitude(a, gravity_m_s2)
+    p_meas = p + pose_std_m * rng.standard_normal(p.shape)
+    msgs += [(t, 0, PoseEstimate(t, make_T(R[k], p_meas[k]))) for k, t in enumerate(tp)]
+    ti = times(imu_rate_hz)
+    p, _, a = trajectory.state(ti)
+    R = trajectory.attitude(a, gravity_m_s2)
+    f = np.einsum("nji,nj->ni", R, a + g) + accel_std_m_s2 * rng.standard_normal(a.shape)  # R^T (a + g)
+    msgs += [(t, 1, ImuSample(t, np.zeros(3), f[k])) for k, t in enumerate(ti)]
+    tr = times(range_rate_hz)
+    p, _, a = trajectory.state(tr)
+    R = trajectory.attitude(a, gravity_m_s2)
+    noise = range_std_m * rng.standard_normal(tr.shape)
+    floor, floor_only = scene.floor, Scene(scene.floor)
+    objects = np.zeros(tr.shape, dtype=bool)
+    for k, t in enumerate(tr):
+        origin, beam = p[k] + R[k] @ offset, -R[k][:, 2]
         r = scene.ray(origin, beam)
-        r_floor = Scene(floor).ray(origin, beam)
+        objects[k] = r < floor_only.ray(origin, beam) - 1e-9
         if r > max_range_m:
             sample = RangeSample(t, math.inf, RangeStatus.NO_TARGET)
         else:
-            sample = RangeSample(t, max(r + range_std_m * float(rng.standard_normal()), 0.0))
+            sample = RangeSample(t, max(r + float(noise[k]), 0.0))
         msgs.append((t, 2, sample))
-        rt.append(t)
-        heights.append(floor.height_above_m(p))
-        objects.append(r < r_floor - 1e-9)
-        positions.append(p)
+    heights = (p @ floor.normal - floor.rho_m) / floor.normal[2]
     msgs.sort(key=lambda m: (m[0], m[1]))
-    return Flight(
-        [m[2] for m in msgs],  # type: ignore[misc]
-        np.array(rt),
-        np.array(heights),
-        np.array(objects, dtype=bool),
-        np.array(positions),
-    )
+    return Flight([m[2] for m in msgs], tr, heights, objects, p)  # type: ignore[misc]
 
 
 def replay(estimator: HeightEstimator, messages: Iterable[object]) -> dict[float, HeightEstimate]:
