@@ -7,10 +7,9 @@ import numpy as np
 import pytest
 
 from skyscout.autopilot.base import FlightMode
-from skyscout.autopilot.sim import SimAutopilot
 from skyscout.config import Settings, load_settings
 from skyscout.errors import AutopilotError, SimulationError
-from skyscout.flight import fly_waypoints
+from skyscout.flight import SimFlight, fly_waypoints
 from skyscout.messages import ImuSample, PoseEstimate, RangeSample, RangeStatus, RgbdFrame
 from skyscout.sim.scene import builtin_scenes, load_scene, parse_scene
 from skyscout.sim.world import Simulator
@@ -130,30 +129,23 @@ def test_rates_that_do_not_divide_the_physics_rate_are_rejected(room):
 
 
 def test_controller_reaches_and_holds_a_waypoint(room):
-    s = Settings()
-    sim = Simulator(room, s.sim, seed=4, render=False)
-    ap = SimAutopilot(s.autopilot, s.sim.vehicle)
+    flight = SimFlight(room, load_settings(None, ["run.seed=4"]))
+    ap = flight.autopilot
     target = np.array([3.0, 3.0, 1.2])
     errors = []
-    while sim.t < 20.0:
-        msgs = sim.step(ap.motors_n)
-        if sim.step_index % 20 == 0:
-            gt = sim.ground_truth()
-            ap.send_vision_pose(PoseEstimate(gt.t, gt.T_world_body))
-        for m in msgs:
-            if isinstance(m, ImuSample):
-                ap.on_imu(m)
-        if sim.step_index == 300:
+    while flight.t < 20.0:
+        flight.step()
+        if flight.sim.step_index == 300:
             ap.arm()
             ap.takeoff(1.0)
-        if sim.step_index == 6 * 600:
+        if flight.sim.step_index == 6 * 600:
             ap.goto(target, 0.5)
-        if sim.t > 14.0:
-            errors.append(np.linalg.norm(sim.ground_truth().T_world_body[:3, 3] - target))
-    assert sim.crash is None
+        if flight.t > 14.0:
+            errors.append(np.linalg.norm(flight.sim.ground_truth().T_world_body[:3, 3] - target))
+    assert flight.sim.crash is None
     assert max(errors) < 0.1  # reached within 0.1 m and held for the last 6 s
-    yaw = math.atan2(sim.ground_truth().T_world_body[1, 0], sim.ground_truth().T_world_body[0, 0])
-    assert yaw == pytest.approx(0.5, abs=math.radians(3))
+    T = flight.sim.ground_truth().T_world_body
+    assert math.atan2(T[1, 0], T[0, 0]) == pytest.approx(0.5, abs=math.radians(3))
 
 
 def test_flying_into_a_wall_is_a_crash(room):
@@ -176,24 +168,20 @@ def test_same_seed_same_run_bit_for_bit(room):
 
 
 def test_arming_needs_vision_and_vision_loss_lands(room):
-    s = load_settings(None, ["autopilot.vision_timeout_s=1.0"])
-    sim = Simulator(room, s.sim, seed=7, render=False)
-    ap = SimAutopilot(s.autopilot, s.sim.vehicle)
+    def vision_until_6_s(gt):  # the vision stream stops at t = 6 s
+        return PoseEstimate(gt.t, gt.T_world_body) if gt.t < 6.0 else None
+
+    s = load_settings(None, ["autopilot.vision_timeout_s=1.0", "run.seed=7"])
+    flight = SimFlight(room, s, vision=vision_until_6_s)
+    ap, sim = flight.autopilot, flight.sim
     with pytest.raises(AutopilotError, match="no external navigation"):
         ap.arm()
-    modes = []
-    while sim.t < 14.0:
-        msgs = sim.step(ap.motors_n)
-        if sim.step_index % 20 == 0 and sim.t < 6.0:  # vision stops at t = 6 s
-            gt = sim.ground_truth()
-            ap.send_vision_pose(PoseEstimate(gt.t, gt.T_world_body))
-        for m in msgs:
-            if isinstance(m, ImuSample):
-                ap.on_imu(m)
+    while flight.t < 14.0:
+        flight.step()
         if sim.step_index == 300:
             ap.arm()
             ap.takeoff(1.0)
-        modes.extend(e.detail for e in ap.state().events)
+    modes = [e.detail for e in flight.events]
     assert any("vision lost" in m for m in modes)
     assert ap.mode == FlightMode.DISARMED
     assert sim.crash is None

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from skyscout.autopilot.base import FlightMode
+from skyscout.autopilot.base import AutopilotEvent, FlightMode
 from skyscout.autopilot.sim import SimAutopilot
 from skyscout.config import Settings
 from skyscout.errors import InputError
@@ -112,6 +112,7 @@ class SimFlight:
         vision_hz = settings.sim.camera.rate_hz if vision_rate_hz is None else vision_rate_hz
         self._vision_every = steps_per_sample(settings.sim.physics_rate_hz, vision_hz, "vision pose")
         self._record_every = max(1, round(settings.sim.physics_rate_hz / 50.0))  # trajectories at 50 Hz
+        self.events: list[AutopilotEvent] = []  # everything the flight controller reported
         self.trajectory: list[list[float]] = []
         self.estimate: list[list[float]] = []
 
@@ -139,6 +140,7 @@ class SimFlight:
             if self.run is not None:
                 self.run.pose(gt.t, gt.T_world_body)
         for e in ap.drain_events():
+            self.events.append(e)
             log.info("t=%.2f %s %s", e.t, e.kind, e.detail)
             self.event(e.t, e.kind, detail=e.detail)
         if sim.crash is not None and sim.crash.t == sim.t:
