@@ -36,9 +36,9 @@ class HoughConfig(_Block):
 class RansacConfig(_Block):
     """The RANSAC baseline (Fischler & Bolles 1981) on the same points."""
 
-    iterations: int = Field(200, ge=1, le=100_000)
+    iterations: int = Field(100, ge=1, le=100_000)  # P(all-outlier triples) = (1 - 0.7^3)^100 ~ 1e-18
     inlier_threshold_m: float = Field(0.03, gt=0.0)
-    max_points: int = Field(2000, ge=3)  # random subset per fit: bounds the cost on long flights
+    max_points: int = Field(1000, ge=3)  # random subset per fit: bounds the cost on long flights
     seed: int = Field(0, ge=0)
 
 

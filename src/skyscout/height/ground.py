@@ -38,6 +38,8 @@ class GroundPlane:
         self._sums = np.zeros(6)  # n, sx, sy, sxx, sxy, syy
         self._plane: Plane | None = None
         self.slope_cov = np.zeros((2, 2))  # of the refined plane's slopes (dz/dx, dz/dy); 0 when unrefined
+        self._last_ref: Plane | None = None
+        self._last_fit: PlaneFit | None = None
         self._t_plane = -math.inf
         self.source = "none"  # where the last plane came from: prior / hough / ransac
         self._noise_m = math.hypot(c.kalman.range_std_m, c.kalman.odometry_std_m)
@@ -101,12 +103,23 @@ class GroundPlane:
         c = self.config
         P = self._points.points()
         tilt = math.radians(c.prior_tilt_std_deg)
-        plane, fit = ref, None
-        for band in (c.refine_band_m, c.refine_tight_band_m):
+        # the wide pass selects the floor around the (coarse) reference; while the reference stays the
+        # same, the previous fit is a better start and one tight pass suffices
+        if self._last_fit is not None and self._last_ref is not None and _same_plane(ref, self._last_ref):
+            passes, plane = (c.refine_tight_band_m,), self._last_fit.plane
+        else:
+            passes, plane = (c.refine_band_m, c.refine_tight_band_m), ref
+        fit = None
+        for band in passes:
             n = plane.normal
             inliers = np.abs(P @ n - plane.rho_m) <= band * n[2]  # vertical distance <= band
             if np.count_nonzero(inliers) < 3:
                 break
             fit = fit_plane_lsq(P[inliers], tilt, self._noise_m) or fit
             plane = fit.plane if fit else plane
+        self._last_ref, self._last_fit = ref, fit
         return fit
+
+
+def _same_plane(a: Plane, b: Plane) -> bool:
+    return a.rho_m == b.rho_m and bool(np.array_equal(a.normal, b.normal))

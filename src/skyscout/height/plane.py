@@ -96,15 +96,18 @@ def fit_plane_lsq(points_m: np.ndarray, prior_tilt_std_rad: float, noise_std_m: 
     n = P.shape[0]
     if n < 1:
         return None
+    # centred second moments from one 3 x 3 product (no per-point residual pass)
     mean = P.mean(axis=0)
     d = P - mean
+    C = d.T @ d
     lam = (noise_std_m / math.tan(prior_tilt_std_rad)) ** 2
-    M = np.array([[d[:, 0] @ d[:, 0] + lam, d[:, 0] @ d[:, 1]], [d[:, 0] @ d[:, 1], d[:, 1] @ d[:, 1] + lam]])
+    M = C[:2, :2] + lam * np.eye(2)
     Minv = np.linalg.inv(M)
-    a, b = Minv @ np.array([d[:, 0] @ d[:, 2], d[:, 1] @ d[:, 2]])
-    resid = d[:, 2] - a * d[:, 0] - b * d[:, 1]
-    sigma = float(np.sqrt(resid @ resid / (n - 3))) if n > 10 else noise_std_m
-    c = mean[2] - a * mean[0] - b * mean[1]
+    ab = Minv @ C[:2, 2]
+    a, b = float(ab[0]), float(ab[1])
+    ss = C[2, 2] - 2.0 * float(ab @ C[:2, 2]) + float(ab @ C[:2, :2] @ ab)  # sum of squared residuals
+    sigma = math.sqrt(max(ss, 0.0) / (n - 3)) if n > 10 else noise_std_m
+    c = float(mean[2] - a * mean[0] - b * mean[1])
     # z - a x - b y = c  ->  n ~ (-a, -b, 1), rho = c
     return PlaneFit(Plane(np.array([-a, -b, 1.0]), c), sigma * sigma * Minv, sigma, n)
 
