@@ -65,7 +65,8 @@ def test_plane_error_measures_of_figure_25() -> None:
     # n and -n describe one plane: the antipode in the paper's phi 0-180 grid
     flipped = Plane(np.array([0.0, 0.0, -1.0]), -0.5)
     assert flipped.normal[2] == 1.0 and flipped.rho_m == pytest.approx(0.5)
-    assert Plane.from_angles(0.3, math.radians(5.0), 0.4).z_at(0.0, 0.0) == pytest.approx(0.4 / math.cos(math.radians(5)))
+    tilted = Plane.from_angles(0.3, math.radians(5.0), 0.4)
+    assert tilted.z_at(0.0, 0.0) == pytest.approx(0.4 / math.cos(math.radians(5)))
     assert math.isnan(Plane(np.array([1.0, 0.0, 0.0]), 1.0).z_at(0.0, 0.0))
 
 

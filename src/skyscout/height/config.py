@@ -69,13 +69,17 @@ class HeightConfig(_Block):
     plane_period_s: float = Field(0.0, ge=0.0)  # 0: re-estimate the plane with every sample (paper: 0.2 s)
     max_points: int = Field(20_000, ge=0)  # sliding window of points (0 = keep all, as the paper)
     # --- default-mode differences from the paper (each measured in docs/height.md) ---
+    # the filter's observation: "beam" = the range projected through the beam direction onto the plane
+    # normal (needs only the plane's orientation); "plane" = z_drone - z_plane(x_drone, y_drone), eq. 3
+    # solved for z at the drone (§4.2.2 as written: odometry z and the plane's quantised rho)
+    observation: Literal["beam", "plane"] = "beam"
     tilt_correction: bool = True  # the point is p + R (offset + (0, 0, -range)), not (x, y, z - range)
     interpolate_pose: bool = True  # odometry position interpolated to the rangefinder sample time
     takeoff_prior: bool = True  # level floor through the take-off point until the points spread out
     takeoff_spread_m: float = Field(0.5, gt=0.0)  # §5.2.1 fix: 2-sigma horizontal spread that ends the prior
     refine: bool = True  # least-squares fit of the inliers near the peak plane (sub-bin accuracy)
     refine_band_m: float = Field(0.15, gt=0.0)  # first inlier band around the Hough plane
-    refine_tight_band_m: float = Field(0.03, gt=0.0)  # second band around the first fit
+    refine_tight_band_m: float = Field(0.03, gt=0.0)  # second band around the first fit (>= 3 sigma)
     prior_tilt_std_deg: float = Field(2.0, gt=0.0)  # level-floor prior on the fitted slopes
     odometry_carry: bool = True  # §5.2.1 fix: odometry height above the plane carries rejected samples
     innovation_gate_sigma: float = Field(4.0, ge=0.0)  # reject samples this far from the prediction (0 = off)
@@ -93,6 +97,7 @@ class HeightConfig(_Block):
         )
         return self.model_copy(
             update=dict(
+                observation="plane",
                 plane_period_s=0.2,  # §4.2.2: 165-205 ms per ground-plane update, run every 200 ms
                 max_points=0,
                 tilt_correction=False,

@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 _BEAM_BODY = np.array([0.0, 0.0, -1.0])  # the rangefinder looks down the body z axis
 _MAX_EXTRAPOLATION_S = 0.1  # pose extrapolation beyond the newest odometry sample
 _IMU_QUEUE_S = 0.5  # IMU samples wait this long for a rangefinder sample before being integrated
-_MAX_IMU_HALF_PERIOD_S = 0.025
+_MAX_IMU_HALF_PERIOD_S = 0.025  # a gap in the IMU stream is not a 20 Hz IMU
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,6 +55,7 @@ class HeightStats:
     accepted: int = 0
     rejected_above_plane: int = 0
     rejected_innovation: int = 0  # on the floor plane but > gate sigmas from the prediction (object edge)
+    no_plane_height: int = 0  # the plane is vertical: no height at the drone's x, y ("plane" observation)
     carried_by_odometry: int = 0  # rejected samples whose odometry height reached the filter instead
     nan: int = 0
     negative: int = 0
@@ -123,7 +124,9 @@ class HeightEstimator:
             return
         if self._reset_counter is not None and pose.reset_counter != self._reset_counter:
             # the odometry frame jumped: points in the old frame no longer describe the floor
-            log.warning("odometry reset (counter %d -> %d): ground plane restarted", self._reset_counter, pose.reset_counter)
+            log.warning(
+                "odometry reset (counter %d -> %d): ground plane restarted", self._reset_counter, pose.reset_counter
+            )
             self.ground = GroundPlane(self._cfg)
             self._poses.clear()
             self._odo_bias_t = math.nan
@@ -170,6 +173,10 @@ class HeightEstimator:
             self._carry(pose, plane)  # §5.2.1 fix: odometry height above the plane instead
             return self._publish(sample.t, plane, accepted=False)
         h, var = self._height_from_range(sample.range_m, pose, plane)  # vertical height above the plane
+        if not math.isfinite(h) and plane is not None:  # a vertical plane has no z at x, y (paper mode)
+            self.stats.no_plane_height += 1
+            self._carry(pose, plane)
+            return self._publish(sample.t, plane, accepted=False)
         if self._gated(h, var, pose, plane):  # far from the prediction: a box's side, a glitch
             self.stats.rejected_innovation += 1
             return self._publish(sample.t, plane, accepted=False)
@@ -184,7 +191,7 @@ class HeightEstimator:
     @property
     def plane(self) -> Plane | None:
         """The current floor plane (None before the first sample)."""
-        return self.ground._plane
+        return self.ground.current
 
     # ------------------------------------------------------------------ steps
     def _screen(self, s: RangeSample) -> str | None:
@@ -227,8 +234,16 @@ class HeightEstimator:
         return pose.p + np.array([0.0, 0.0, self._offset[2] - range_m])
 
     def _height_from_range(self, range_m: float, pose: _Pose, plane: Plane | None) -> tuple[float, float]:
-        sigma = self._cfg.kalman.range_std_m
-        if not self._cfg.tilt_correction or plane is None:
+        c = self._cfg
+        sigma = c.kalman.range_std_m
+        self._plane_var = 0.0
+        if c.observation == "plane":
+            # §4.2.2 as written: the drone's height above the plane at its x, y (eq. 3 solved for z)
+            if plane is None:
+                return range_m - self._offset[2], sigma * sigma
+            quantisation = 0.0 if c.refine else c.hough.rho_step_m**2 / 12.0
+            return plane.height_above_m(pose.p), sigma * sigma + c.kalman.odometry_std_m**2 + quantisation
+        if not c.tilt_correction or plane is None:
             return range_m - self._offset[2], sigma * sigma  # vertical beam, level floor
         n = plane.normal
         beam = pose.R @ _BEAM_BODY

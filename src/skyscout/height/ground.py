@@ -45,6 +45,11 @@ class GroundPlane:
         self._noise_m = math.hypot(c.kalman.range_std_m, c.kalman.odometry_std_m)
 
     @property
+    def current(self) -> Plane | None:
+        """The last plane ``plane(t)`` returned, without re-estimating."""
+        return self._plane
+
+    @property
     def n_points(self) -> int:
         return len(self._points)
 
@@ -102,23 +107,24 @@ class GroundPlane:
     def _refine(self, ref: Plane) -> PlaneFit | None:
         c = self.config
         P = self._points.points()
-        tilt = math.radians(c.prior_tilt_std_deg)
-        # the wide pass selects the floor around the (coarse) reference; while the reference stays the
-        # same, the previous fit is a better start and one tight pass suffices
-        if self._last_fit is not None and self._last_ref is not None and _same_plane(ref, self._last_ref):
-            passes, plane = (c.refine_tight_band_m,), self._last_fit.plane
-        else:
-            passes, plane = (c.refine_band_m, c.refine_tight_band_m), ref
-        fit = None
-        for band in passes:
-            n = plane.normal
-            inliers = np.abs(P @ n - plane.rho_m) <= band * n[2]  # vertical distance <= band
-            if np.count_nonzero(inliers) < 3:
-                break
-            fit = fit_plane_lsq(P[inliers], tilt, self._noise_m) or fit
-            plane = fit.plane if fit else plane
+        # the wide pass finds the floor around the coarse reference; while the reference stays the same,
+        # the previous fit is the better start and the tight pass alone suffices
+        fit = self._last_fit if self._last_ref is not None and _same_plane(ref, self._last_ref) else None
+        if fit is None:
+            fit = self._fit_band(P, ref, c.refine_band_m)
+        plane = fit.plane if fit else ref
+        # never tighter than 3 sigma of the points (odometry noise may exceed the rangefinder's)
+        tight = c.refine_tight_band_m if fit is None else max(c.refine_tight_band_m, 3.0 * fit.residual_std_m)
+        fit = self._fit_band(P, plane, min(tight, c.refine_band_m)) or fit
         self._last_ref, self._last_fit = ref, fit
         return fit
+
+    def _fit_band(self, P: np.ndarray, plane: Plane, band_m: float) -> PlaneFit | None:
+        n = plane.normal
+        inliers = np.abs(P @ n - plane.rho_m) <= band_m * n[2]  # vertical distance <= band
+        if np.count_nonzero(inliers) < 3:
+            return None
+        return fit_plane_lsq(P[inliers], math.radians(self.config.prior_tilt_std_deg), self._noise_m)
 
 
 def _same_plane(a: Plane, b: Plane) -> bool:

@@ -123,6 +123,7 @@ def simulate_flight(
     range_rate_hz: float = 50.0,
     pose_rate_hz: float = 50.0,
     accel_std_m_s2: float = 0.03,
+    accel_bias_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0),  # body frame, constant
     range_std_m: float = 0.003,
     pose_std_m: float = 0.0,
     rangefinder_offset_m: tuple[float, float, float] = (0.0, 0.0, -0.05),
@@ -149,6 +150,7 @@ def simulate_flight(
     p, _, a = trajectory.state(ti)
     R = trajectory.attitude(a, gravity_m_s2)
     f = np.einsum("nji,nj->ni", R, a + g) + accel_std_m_s2 * rng.standard_normal(a.shape)  # R^T (a + g)
+    f += np.asarray(accel_bias_m_s2)
     msgs += [(t, 1, ImuSample(t, np.zeros(3), f[k])) for k, t in enumerate(ti)]
     tr = times(range_rate_hz)
     p, _, a = trajectory.state(tr)
@@ -185,10 +187,13 @@ def replay(estimator: HeightEstimator, messages: Iterable[object]) -> dict[float
     return out
 
 
-def takeoff_trajectory(height_m: float = 1.5, xy: tuple[float, float] = (0.0, 0.0), rest_z_m: float = 0.1) -> Trajectory:
+def takeoff_trajectory(
+    height_m: float = 1.5, xy: tuple[float, float] = (0.0, 0.0), rest_z_m: float = 0.1
+) -> Trajectory:
     """A vertical take-off: 1 s on the ground, climb in 3 s, hover 2 s."""
     x, y = xy
-    return Trajectory([(0.0, (x, y, rest_z_m)), (1.0, (x, y, rest_z_m)), (4.0, (x, y, height_m)), (6.0, (x, y, height_m))])
+    ground, air = (x, y, rest_z_m), (x, y, height_m)
+    return Trajectory([(0.0, ground), (1.0, ground), (4.0, air), (6.0, air)])
 
 
 def zigzag_trajectory(height_m: float = 1.0, leg_m: float = 3.0, legs: int = 4, speed_m_s: float = 0.5) -> Trajectory:

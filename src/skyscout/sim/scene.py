@@ -610,7 +610,8 @@ def scene_to_mjcf(scene: Scene, seed: int, vehicle_xml: str = "", *, vehicle_bod
     worldbody = sections["worldbody"]
     _lights(scene, worldbody)
     ET.SubElement(worldbody, "geom", name="floor", type="plane", pos=_fmt((x0 + x1) / 2, (y0 + y1) / 2, 0.0),
-                  size=_fmt((x1 - x0) / 2, (y1 - y0) / 2, 0.05), material="mat_floor", group="0")
+                  # size[2] is the plane's render-grid spacing: 0.05 m cost 5 ms a frame (llvmpipe), 1 m 0.1 ms
+                  size=_fmt((x1 - x0) / 2, (y1 - y0) / 2, 1.0), material="mat_floor", group="0")
     for box in object_boxes(scene):
         quat, half = _geom_frame(box)
         ET.SubElement(worldbody, "geom", name=box.name, type="box", pos=_fmt(*box.centre), quat=_fmt(*quat),

@@ -35,6 +35,7 @@ from skyscout.messages import PoseEstimate, RangeSample
 log = logging.getLogger(__name__)
 
 REQUIRED_COLUMNS = ("t_est_s", "sonar_alt_m", "baro_alt_m")
+ATTITUDE_COLUMNS = ("roll_deg", "pitch_deg", "yaw_deg")
 CTUN_RATE_HZ = 10.0
 
 
@@ -88,7 +89,7 @@ def read_ctun_csv(
             if None in row or any(row.get(c) is None for c in REQUIRED_COLUMNS):  # too many / few fields
                 raise ValueError("field count")
             vals = (_float(row["t_est_s"]), _float(row["sonar_alt_m"]), _float(row["baro_alt_m"]))
-            rpy = tuple(_float(row[c]) if row.get(c) not in (None, "") else math.nan for c in ("roll_deg", "pitch_deg", "yaw_deg"))
+            rpy = tuple(_float(row[c]) if row.get(c) not in (None, "") else math.nan for c in ATTITUDE_COLUMNS)
             ln = int(row["line"]) if row.get("line") else k
         except (ValueError, TypeError):
             malformed += 1
@@ -163,4 +164,6 @@ def run_height_on_log(source: CtunLog | str | Path, config: HeightConfig | None 
     rejected = {
         k: v for k, v in stats.items() if v and k not in ("accepted", "carried_by_odometry", "imu_dropped")
     }
-    return LogRun(ctun.path, len(ctun.samples), est.stats.accepted, rejected, ctun.malformed_rows, stats, np.array(ts), np.array(hs))
+    return LogRun(
+        ctun.path, len(ctun.samples), est.stats.accepted, rejected, ctun.malformed_rows, stats, np.array(ts), np.array(hs)
+    )
