@@ -1,0 +1,61 @@
+"""Configuration of the RGB-D Frame-to-Map visual odometry (dissertation §4.1.1, Figure 13).
+
+Names follow RTAB-Map's parameters where one exists (``OdomF2M/MaxSize``, ``Odom/KeyFrameThr``,
+``Vis/MinInliers``, ``Vis/PnPReprojError``, ``GFTT/MinDistance``) so values can be compared.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from skyscout.configbase import ConfigBlock as _Block
+
+
+class OdometryConfig(_Block):
+    """F2M odometry: features, matching window, PnP, key frames, feature map, loss."""
+
+    # --- features: GFTT corners on valid depth, ORB descriptors (RTAB-Map Vis/FeatureType GFTT/ORB)
+    max_features: int = Field(600, ge=20, le=5000)  # Vis/MaxFeatures (RTAB-Map default 1000)
+    gftt_quality: float = Field(0.005, gt=0.0, lt=1.0)  # GFTT/QualityLevel
+    gftt_min_distance_px: float = Field(7.0, ge=1.0)  # GFTT/MinDistance
+    gftt_block_size: int = Field(3, ge=3, le=31)
+    min_depth_m: float = Field(0.3, ge=0.0)
+    max_depth_m: float = Field(4.0, gt=0.0)  # Vis/MaxDepth (0 = inf in RTAB-Map); Kinect v1 noise grows as z^2
+    subpixel: bool = True  # cv2.cornerSubPix on the GFTT corners
+    depth_edge_ratio: float = Field(0.03, gt=0.0)  # reject corners where the 3x3 depth range > ratio * depth
+
+    # --- matching against the projected feature map (Vis/CorGuessWinSize)
+    window_px: float = Field(20.0, gt=0.0)  # radius around the constant-velocity prediction
+    wide_window_px: float = Field(80.0, gt=0.0)  # retry radius when the narrow window finds too few
+    max_hamming: int = Field(64, ge=1, le=256)
+    ratio_test: float = Field(0.9, gt=0.0, le=1.0)  # best < ratio * second best (within the window)
+
+    # --- PnP RANSAC + refinement
+    pnp_reproj_error_px: float = Field(2.0, gt=0.0)  # Vis/PnPReprojError
+    pnp_iterations: int = Field(100, ge=1)  # Vis/PnPIterations
+    pnp_confidence: float = Field(0.999, gt=0.0, lt=1.0)
+    pnp_solver: Literal["iterative", "ap3p", "epnp", "sqpnp"] = "ap3p"  # minimal solver inside RANSAC
+    refine_lm: bool = True
+    refine_depth_weight: float = Field(1.0, ge=0.0)  # 0: PnP only; >0: Gauss-Newton adding the frame's depth
+
+    # --- local bundle adjustment (OdomF2M/BundleAdjustment) over the key frames of the feature map
+    bundle_adjustment: bool = False  # implemented; measured no ATE gain on redkitchen (docs/odometry.md)
+    ba_keyframes: int = Field(5, ge=2, le=50)
+    ba_max_nfev: int = Field(10, ge=1, le=200)
+    ba_huber_px: float = Field(2.0, gt=0.0)  # Huber threshold of the BA and of the RGB-D pose refinement
+    ba_depth_weight: float = Field(1.0, ge=0.0)  # weight of the depth residual (in units of its sigma)
+
+    # --- quality / loss (Vis/MinInliers); a lost frame yields no pose
+    min_inliers: int = Field(20, ge=4)
+    min_inlier_ratio: float = Field(0.15, ge=0.0, le=1.0)
+    max_translation_m: float = Field(0.3, gt=0.0)  # per-frame jump from the prediction that is refused
+    max_rotation_deg: float = Field(20.0, gt=0.0)
+
+    # --- key frames and the feature map
+    keyframe_min_inliers: int = Field(150, ge=4)  # new key frame when inliers fall below ...
+    keyframe_ratio: float = Field(0.3, ge=0.0, le=1.0)  # ... or inliers / features below (Odom/KeyFrameThr)
+    map_max_points: int = Field(3000, ge=100)  # OdomF2M/MaxSize
+    average_points: bool = False  # matched points: running mean over key frames (RTAB-Map keeps the first)
+    map_keyframes: int = Field(10, ge=1)  # points not seen in the last N key frames are dropped

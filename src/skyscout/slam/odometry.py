@@ -1,0 +1,587 @@
+"""RGB-D Frame-to-Map (F2M) visual odometry after RTAB-Map's odometry.
+
+Dissertation "UAV Navigation in GNSS-denied Environments" §4.1.1, Figure 13 (RTAB-Map F2M odometry):
+
+1. feature detection - GFTT corners where the depth is valid (``_extract``);
+2. feature description - ORB descriptors of those corners, each lifted to 3-D with its depth;
+3. motion prediction - constant velocity; the feature map is projected into the new image (``_project``);
+4. feature matching - descriptors matched against the *feature map* (3-D points + descriptors from the
+   last key frames) within a window around each projected point (``_match``);
+5. motion estimation - PnP RANSAC against the map, then Levenberg-Marquardt refinement (``_estimate``);
+6. local bundle adjustment - poses of the map's key frames and the map points (``_bundle_adjust``; off by
+   default: it did not improve the ATE on redkitchen, docs/odometry.md);
+7. pose update / key frame + feature-map update when the inliers fall below a threshold
+   (``_add_keyframe``): unmatched features are added, matched ones keep their (refined) positions.
+
+Frames: poses are ``T_world_camera`` (4, 4), camera optical (x right, y down, z forward); the world is the
+first frame's camera unless ``initial_T_world_camera`` is given. A lost frame never yields a pose; the
+frame after a loss re-initialises the map at the latest motion prediction and increments ``reset_counter``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from skyscout.geometry import invert_T, make_T
+from skyscout.messages import CameraIntrinsics, PoseEstimate, RgbdFrame
+from skyscout.slam.config import OdometryConfig
+
+log = logging.getLogger(__name__)
+
+_ORB_PATCH = 31
+_BORDER = 16
+_PNP_FLAGS = {"iterative": cv2.SOLVEPNP_ITERATIVE, "ap3p": cv2.SOLVEPNP_AP3P, "epnp": cv2.SOLVEPNP_EPNP,
+              "sqpnp": cv2.SOLVEPNP_SQPNP}  # ORB needs half a patch (+ blur margin) around each corner
+
+
+@dataclass(frozen=True, slots=True)
+class OdometryResult:
+    """The outcome of one ``RgbdOdometry.update``.
+
+    ``pose``: T_world_camera (4, 4) or None when lost; ``quality``: inlier ratio in [0, 1] (0 when lost);
+    ``inliers``/``matches``/``features``: counts; ``keyframe``: a key frame was added; ``reset``: this frame
+    re-initialised the map (``reset_counter`` incremented).
+    """
+
+    t: float
+    pose: np.ndarray | None
+    lost: bool
+    quality: float
+    inliers: int
+    matches: int
+    features: int
+    reset_counter: int
+    keyframe: bool = False
+    reset: bool = False
+    map_points: int = 0
+    reason: str = ""
+
+    def as_pose_estimate(self) -> PoseEstimate | None:
+        """A ``PoseEstimate`` of the camera (T_world_camera as T_world_body), None when lost."""
+        if self.pose is None:
+            return None
+        return PoseEstimate(t=self.t, T_world_body=self.pose, quality=self.quality, reset_counter=self.reset_counter)
+
+
+@dataclass
+class _Features:
+    uv: np.ndarray  # (N, 2) float64 pixels
+    xyz_c: np.ndarray  # (N, 3) camera-frame points, m
+    desc: np.ndarray  # (N, 32) uint8 ORB
+
+
+@dataclass
+class _Keyframe:
+    kf_id: int
+    T_world_camera: np.ndarray
+    point_ids: np.ndarray  # (K,) ids of map points observed
+    uv: np.ndarray  # (K, 2) their pixels in this key frame
+    z: np.ndarray  # (K,) their measured depth in this key frame, m
+
+
+@dataclass
+class _Map:
+    """The feature map: 3-D points (world) with descriptors; ids ascending."""
+
+    ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    xyz_w: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    desc: np.ndarray = field(default_factory=lambda: np.zeros((0, 32), np.uint8))
+    last_kf: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # last key frame that saw it
+    n_obs: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # key frames that measured it
+
+    def __len__(self) -> int:
+        return int(self.ids.size)
+
+    def keep(self, mask: np.ndarray) -> None:
+        self.ids, self.xyz_w, self.desc, self.last_kf, self.n_obs = (
+            self.ids[mask],
+            self.xyz_w[mask],
+            self.desc[mask],
+            self.last_kf[mask],
+            self.n_obs[mask],
+        )
+
+    def rows(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Row indices of ``ids`` and a mask of which ids are still in the map."""
+        if self.ids.size == 0:
+            return np.zeros(ids.size, np.int64), np.zeros(ids.size, bool)
+        r = np.clip(np.searchsorted(self.ids, ids), 0, self.ids.size - 1)
+        return r, self.ids[r] == ids
+
+
+def _rvec_tvec(T_camera_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    rvec, _ = cv2.Rodrigues(T_camera_world[:3, :3])
+    return rvec.reshape(3, 1), T_camera_world[:3, 3].reshape(3, 1).copy()
+
+
+def _T_from_rt(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
+    return make_T(R, np.asarray(tvec, dtype=np.float64).reshape(3))
+
+
+def _rotation_deg(R: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+class RgbdOdometry:
+    """Frame-to-Map RGB-D odometry (§4.1.1, Figure 13). ``update(frame)`` -> ``OdometryResult``."""
+
+    def __init__(
+        self,
+        config: OdometryConfig | None = None,
+        intrinsics: CameraIntrinsics | None = None,
+        initial_T_world_camera: np.ndarray | None = None,
+    ) -> None:
+        self.config = config or OdometryConfig()
+        self.intrinsics = intrinsics
+        self._T0 = np.eye(4) if initial_T_world_camera is None else np.asarray(initial_T_world_camera, float)
+        self._orb = cv2.ORB_create(nfeatures=self.config.max_features, nlevels=1, edgeThreshold=_ORB_PATCH,
+                                   patchSize=_ORB_PATCH)
+        self._kernel = np.ones((3, 3), np.uint8)
+        self.reset_counter = 0
+        self.map = _Map()
+        self.keyframes: list[_Keyframe] = []
+        self._next_point_id = 0
+        self._next_kf_id = 0
+        self._T_last: np.ndarray | None = None  # last tracked pose
+        self._velocity = np.eye(4)  # T_last_prev^-1 T_last, camera frame, per frame
+        self._lost = False
+        self._initialised = False
+        self.frames = 0
+
+    # ------------------------------------------------------------------ public
+    @property
+    def lost(self) -> bool:
+        return self._lost
+
+    def predict(self) -> np.ndarray:
+        """Constant-velocity prediction of the next T_world_camera (4, 4)."""
+        if self._T_last is None:
+            return self._T0.copy()
+        return self._T_last @ self._velocity
+
+    def update(self, frame: RgbdFrame) -> OdometryResult:
+        """Track one frame against the feature map. Never raises on bad image content."""
+        self.frames += 1
+        K = self.intrinsics or frame.intrinsics
+        feats = self._extract(frame, K)
+        n = feats.uv.shape[0]
+        if not self._initialised or self._lost:
+            if n < self.config.min_inliers:
+                return self._lose(frame.t, n, 0, 0, "too few features to initialise")
+            reset = self._initialised  # re-initialisation after a loss
+            T = self.predict()
+            if reset:
+                self.reset_counter += 1
+                log.info("t=%.3f re-initialised after loss at the prediction (reset %d)", frame.t, self.reset_counter)
+            self.map = _Map()
+            self.keyframes = []
+            self._add_keyframe(T, feats, np.zeros(0, int), np.zeros(0, int))
+            self._T_last = T
+            self._velocity = np.eye(4)
+            self._initialised, self._lost = True, False
+            return OdometryResult(frame.t, T.copy(), False, 1.0, n, 0, n, self.reset_counter, True, reset,
+                                  len(self.map), "initialised")
+        return self._track(frame.t, feats, K)
+
+    # ------------------------------------------------------------------ steps
+    def _extract(self, frame: RgbdFrame, K: CameraIntrinsics) -> _Features:
+        """GFTT corners on valid, edge-free depth; ORB descriptors; 3-D camera points (N, 3)."""
+        c = self.config
+        rgb = frame.rgb
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else np.ascontiguousarray(rgb)
+        d = frame.depth_m
+        dmax = cv2.dilate(d, self._kernel)
+        dmin = cv2.erode(d, self._kernel)
+        ok = (dmin > c.min_depth_m) & (dmax < c.max_depth_m) & ((dmax - dmin) < c.depth_edge_ratio * d)
+        mask = ok.view(np.uint8)
+        h, w = gray.shape
+        mask[:_BORDER] = 0
+        mask[h - _BORDER:] = 0
+        mask[:, :_BORDER] = 0
+        mask[:, w - _BORDER:] = 0
+        empty = _Features(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 32), np.uint8))
+        if not mask.any():
+            return empty
+        corners = cv2.goodFeaturesToTrack(gray, c.max_features, c.gftt_quality, c.gftt_min_distance_px,
+                                          mask=mask, blockSize=c.gftt_block_size)
+        if corners is None or len(corners) == 0:
+            return empty
+        if c.subpixel:
+            criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 10, 0.03)
+            corners = cv2.cornerSubPix(gray, corners, (3, 3), (-1, -1), criteria)
+        pts = corners.reshape(-1, 2)
+        kps = cv2.KeyPoint.convert(np.ascontiguousarray(pts, dtype=np.float32), float(_ORB_PATCH))
+        kps, desc = self._orb.compute(gray, kps)
+        if desc is None or len(kps) == 0:
+            return empty
+        uv = np.array([kp.pt for kp in kps], dtype=np.float64)
+        iu = np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)
+        iv = np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1)
+        z = d[iv, iu].astype(np.float64)
+        good = z > 0
+        uv, z, desc = uv[good], z[good], desc[good]
+        xyz = np.column_stack([(uv[:, 0] - K.cx) / K.fx * z, (uv[:, 1] - K.cy) / K.fy * z, z])
+        return _Features(uv, xyz, desc)
+
+    def _project(self, T_world_camera: np.ndarray, K: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+        """Map rows visible from the pose and their predicted pixels (V, 2)."""
+        T_cw = invert_T(T_world_camera)
+        P = self.map.xyz_w @ T_cw[:3, :3].T + T_cw[:3, 3]
+        z = P[:, 2]
+        front = z > 0.05
+        u = K.fx * P[:, 0] / np.where(front, z, 1.0) + K.cx
+        v = K.fy * P[:, 1] / np.where(front, z, 1.0) + K.cy
+        vis = front & (u >= 0) & (u < K.width) & (v >= 0) & (v < K.height)
+        rows = np.flatnonzero(vis)
+        return rows, np.column_stack([u[rows], v[rows]])
+
+    def _match(self, feats: _Features, rows: np.ndarray, uv_map: np.ndarray, radius: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Window-restricted descriptor matching: (K,) feature indices and (K,) map rows, one-to-one."""
+        if rows.size == 0 or feats.uv.shape[0] == 0:
+            return np.zeros(0, int), np.zeros(0, int)
+        c = self.config
+        pairs = cKDTree(feats.uv).sparse_distance_matrix(cKDTree(uv_map), radius, output_type="ndarray")
+        if pairs.size == 0:
+            return np.zeros(0, int), np.zeros(0, int)
+        fi = pairs["i"].astype(np.int64)
+        mj = pairs["j"].astype(np.int64)
+        a = feats.desc.view(np.uint64)[fi]
+        b = self.map.desc[rows].view(np.uint64)[mj]
+        ham = np.bitwise_count(a ^ b).sum(axis=1, dtype=np.int32)
+        # best and second best per feature
+        order = np.lexsort((ham, fi))
+        fi, mj, ham = fi[order], mj[order], ham[order]
+        first = np.concatenate([[True], fi[1:] != fi[:-1]])
+        idx_first = np.flatnonzero(first)
+        second_ham = np.full(idx_first.size, 1 << 20)
+        has_second = np.zeros(idx_first.size, bool)
+        nxt = idx_first + 1
+        in_range = nxt < fi.size
+        same = np.zeros(idx_first.size, bool)
+        same[in_range] = fi[nxt[in_range]] == fi[idx_first[in_range]]
+        has_second[same] = True
+        second_ham[same] = ham[nxt[same]]
+        best_f, best_m, best_h = fi[idx_first], mj[idx_first], ham[idx_first]
+        keep = (best_h <= c.max_hamming) & (~has_second | (best_h < c.ratio_test * second_ham))
+        best_f, best_m, best_h = best_f[keep], best_m[keep], best_h[keep]
+        # one feature per map point: keep the lowest distance
+        order = np.lexsort((best_h, best_m))
+        best_f, best_m = best_f[order], best_m[order]
+        uniq = np.concatenate([[True], best_m[1:] != best_m[:-1]]) if best_m.size else np.zeros(0, bool)
+        return best_f[uniq], rows[best_m[uniq]]
+
+    def _estimate(self, feats: _Features, fi: np.ndarray, mrows: np.ndarray, T_pred: np.ndarray,
+                  K: CameraIntrinsics) -> tuple[np.ndarray | None, np.ndarray]:
+        """PnP RANSAC against the map, LM refinement, inliers re-counted: (T_world_camera or None, (I,) idx)."""
+        c = self.config
+        obj = self.map.xyz_w[mrows].astype(np.float64)
+        img = feats.uv[fi].astype(np.float64)
+        rvec, tvec = _rvec_tvec(invert_T(T_pred))
+        Km = K.K
+        try:
+            ok, rvec, tvec, inl = cv2.solvePnPRansac(
+                obj, img, Km, None, rvec, tvec, useExtrinsicGuess=True, iterationsCount=c.pnp_iterations,
+                reprojectionError=c.pnp_reproj_error_px, confidence=c.pnp_confidence,
+                flags=_PNP_FLAGS[c.pnp_solver])
+        except cv2.error as exc:
+            log.debug("PnP failed: %s", exc)
+            return None, np.zeros(0, int)
+        if not ok or inl is None or len(inl) < 4:
+            return None, np.zeros(0, int)
+        inl = inl.reshape(-1)
+        if c.refine_lm:
+            rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], Km, None, rvec, tvec)
+        # re-count inliers with the refined pose over all matches
+        proj, _ = cv2.projectPoints(obj, rvec, tvec, Km, None)
+        err = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
+        T_cw = _T_from_rt(rvec, tvec)
+        z = obj @ T_cw[:3, :3].T + T_cw[:3, 3]
+        inl = np.flatnonzero((err < c.pnp_reproj_error_px) & (z[:, 2] > 0))
+        if c.refine_lm and inl.size >= 6:
+            rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], Km, None, rvec, tvec)
+            T_cw = _T_from_rt(rvec, tvec)
+        if c.refine_depth_weight > 0 and inl.size >= 6:
+            T_cw = self._refine_rgbd(T_cw, obj[inl], img[inl], feats.xyz_c[fi[inl], 2], K)
+        return invert_T(T_cw), inl
+
+    def _refine_rgbd(self, T_cw: np.ndarray, Pw: np.ndarray, uv: np.ndarray, z_obs: np.ndarray,
+                     K: CameraIntrinsics, iterations: int = 5) -> np.ndarray:
+        """Gauss-Newton on the pose T_camera_world with reprojection (px) and depth residuals.
+
+        Pw (n, 3) map points, uv (n, 2) their pixels, z_obs (n,) the frame's measured depth; the depth residual
+        is divided by the Kinect noise sigma(z) (Nguyen et al. 2012) and weighted ``refine_depth_weight``;
+        Huber weights at ``ba_huber_px``; left perturbation T <- Exp(delta) T, delta = (omega, v).
+        """
+        c = self.config
+        w_d = c.refine_depth_weight / (1.2e-3 + 1.9e-3 * (z_obs - 0.4) ** 2)
+        fx, fy = K.fx, K.fy
+        for _ in range(iterations):
+            Pc = Pw @ T_cw[:3, :3].T + T_cw[:3, 3]
+            X, Y, Z = Pc[:, 0], Pc[:, 1], np.maximum(Pc[:, 2], 1e-6)
+            r = np.column_stack([fx * X / Z + K.cx - uv[:, 0], fy * Y / Z + K.cy - uv[:, 1], (Z - z_obs) * w_d])
+            A = np.zeros((Pc.shape[0], 3, 3))
+            A[:, 0, 0] = fx / Z
+            A[:, 0, 2] = -fx * X / Z**2
+            A[:, 1, 1] = fy / Z
+            A[:, 1, 2] = -fy * Y / Z**2
+            A[:, 2, 2] = w_d
+            S = np.zeros((Pc.shape[0], 3, 6))  # d Pc / d delta = [-[Pc]x, I]
+            S[:, 0, 1], S[:, 0, 2] = Z, -Y
+            S[:, 1, 0], S[:, 1, 2] = -Z, X
+            S[:, 2, 0], S[:, 2, 1] = Y, -X
+            S[:, :, 3:] = np.eye(3)
+            J = (A @ S).reshape(-1, 6)
+            rr = r.ravel()
+            a = np.abs(rr)
+            w = np.where(a <= c.ba_huber_px, 1.0, c.ba_huber_px / np.maximum(a, 1e-12))
+            H = J.T @ (J * w[:, None])
+            g = J.T @ (w * rr)
+            try:
+                delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
+            except np.linalg.LinAlgError:
+                break
+            dR, _ = cv2.Rodrigues(delta[:3].reshape(3, 1))
+            T_cw = make_T(dR, delta[3:]) @ T_cw
+            if np.linalg.norm(delta) < 1e-8:
+                break
+        return T_cw
+
+    def _track(self, t: float, feats: _Features, K: CameraIntrinsics) -> OdometryResult:
+        c = self.config
+        n = feats.uv.shape[0]
+        if n < c.min_inliers:
+            return self._lose(t, n, 0, 0, f"{n} features")
+        T_pred = self.predict()
+        rows, uv_map = self._project(T_pred, K)
+        fi, mrows = self._match(feats, rows, uv_map, c.window_px)
+        if fi.size < max(c.min_inliers, int(0.5 * c.keyframe_min_inliers)):
+            fi2, mrows2 = self._match(feats, rows, uv_map, c.wide_window_px)
+            if fi2.size > fi.size:
+                fi, mrows = fi2, mrows2
+        if fi.size < c.min_inliers:
+            return self._lose(t, n, fi.size, 0, f"{fi.size} matches")
+        T, inl = self._estimate(feats, fi, mrows, T_pred, K)
+        ratio = inl.size / max(fi.size, 1)
+        if T is None or inl.size < c.min_inliers or ratio < c.min_inlier_ratio:
+            return self._lose(t, n, fi.size, inl.size, f"{inl.size} inliers of {fi.size}")
+        D = invert_T(T_pred) @ T
+        if np.linalg.norm(D[:3, 3]) > c.max_translation_m or _rotation_deg(D[:3, :3]) > c.max_rotation_deg:
+            return self._lose(t, n, fi.size, inl.size, "jump from the prediction")
+        fi_in, mrows_in = fi[inl], mrows[inl]
+        keyframe = inl.size < c.keyframe_min_inliers or inl.size < c.keyframe_ratio * n
+        if keyframe:
+            if c.bundle_adjustment and len(self.keyframes) >= 1:
+                T = self._bundle_adjust(T, feats.uv[fi_in], feats.xyz_c[fi_in, 2], mrows_in, K)
+            self._add_keyframe(T, feats, fi_in, mrows_in)
+        self._velocity = invert_T(self._T_last) @ T
+        self._T_last = T
+        return OdometryResult(t, T.copy(), False, float(ratio), int(inl.size), int(fi.size), n, self.reset_counter,
+                              keyframe, False, len(self.map))
+
+    def _lose(self, t: float, n: int, matches: int, inliers: int, reason: str) -> OdometryResult:
+        """Lost: no pose. The motion prediction advances one frame so the re-initialisation uses it."""
+        if not self._lost:
+            log.warning("t=%.3f tracking lost: %s", t, reason)
+        if self._T_last is not None:
+            self._T_last = self._T_last @ self._velocity
+        self._lost = True
+        return OdometryResult(t, None, True, 0.0, inliers, matches, n, self.reset_counter, False, False,
+                              len(self.map), reason)
+
+    # ------------------------------------------------------------------ map
+    def _add_keyframe(self, T: np.ndarray, feats: _Features, fi_in: np.ndarray, mrows_in: np.ndarray) -> None:
+        """Key frame: unmatched features become map points; matched ones keep their (refined) positions."""
+        c = self.config
+        kf_id = self._next_kf_id
+        self._next_kf_id += 1
+        new = np.ones(feats.uv.shape[0], bool)
+        new[fi_in] = False
+        n_new = int(new.sum())
+        new_ids = np.arange(self._next_point_id, self._next_point_id + n_new, dtype=np.int64)
+        self._next_point_id += n_new
+        old_ids = self.map.ids[mrows_in]
+        m = self.map
+        m.last_kf[mrows_in] = kf_id
+        if c.average_points and mrows_in.size:
+            # matched points: running mean of their depth measurements from every key frame that saw them
+            x_new = feats.xyz_c[fi_in] @ T[:3, :3].T + T[:3, 3]
+            n_o = m.n_obs[mrows_in][:, None].astype(np.float64)
+            m.xyz_w[mrows_in] = (n_o * m.xyz_w[mrows_in] + x_new) / (n_o + 1.0)
+            m.n_obs[mrows_in] += 1
+        m.ids = np.concatenate([m.ids, new_ids])
+        m.xyz_w = np.concatenate([m.xyz_w, feats.xyz_c[new] @ T[:3, :3].T + T[:3, 3]])
+        m.desc = np.concatenate([m.desc, feats.desc[new]])
+        m.last_kf = np.concatenate([m.last_kf, np.full(n_new, kf_id, np.int64)])
+        m.n_obs = np.concatenate([m.n_obs, np.ones(n_new, np.int64)])
+        self.keyframes.append(_Keyframe(kf_id, T.copy(), np.concatenate([old_ids, new_ids]),
+                                        np.concatenate([feats.uv[fi_in], feats.uv[new]]),
+                                        np.concatenate([feats.xyz_c[fi_in, 2], feats.xyz_c[new, 2]])))
+        # forget points not seen in the last map_keyframes key frames, then the oldest beyond map_max_points
+        keep = m.last_kf > kf_id - c.map_keyframes
+        if keep.sum() > c.map_max_points:
+            cut = np.sort(m.last_kf[keep])[-c.map_max_points]
+            keep &= m.last_kf >= cut
+        m.keep(keep)
+        self.keyframes = [k for k in self.keyframes if k.kf_id > kf_id - c.map_keyframes]
+
+    def _bundle_adjust(self, T_cur: np.ndarray, uv_cur: np.ndarray, z_cur: np.ndarray, mrows_cur: np.ndarray,
+                       K: CameraIntrinsics) -> np.ndarray:
+        """Local bundle adjustment (§4.1.1, Figure 13 "local bundle adjustment"; RTAB-Map OdomF2M/BundleAdjustment).
+
+        Jointly refines the poses of the last ``ba_keyframes`` key frames plus the current frame and the map
+        points they observe, minimising reprojection errors (px) and depth errors (scaled by the Kinect
+        depth noise sigma(z) = 1.2 mm + 1.9 mm (z - 0.4 m)^2, Nguyen et al. 2012) under a Huber loss; the
+        oldest key frame of the window is held fixed (gauge). scipy ``least_squares`` (trf) with an analytic
+        sparse Jacobian. Updates the map points and key-frame poses in place; returns the refined current pose.
+        """
+        c = self.config
+        window = self.keyframes[-(c.ba_keyframes - 1):] if c.ba_keyframes > 1 else []
+        if not window:
+            return T_cur
+        poses = [kf.T_world_camera for kf in window] + [T_cur]
+        obs_ids = [kf.point_ids for kf in window] + [self.map.ids[mrows_cur]]
+        obs_uv = [kf.uv for kf in window] + [uv_cur]
+        obs_z = [kf.z for kf in window] + [z_cur]
+        pose_idx, rows, uv, z = [], [], [], []
+        for k, (ids, u, zz) in enumerate(zip(obs_ids, obs_uv, obs_z)):
+            r, ok = self.map.rows(ids)
+            pose_idx.append(np.full(int(ok.sum()), k))
+            rows.append(r[ok])
+            uv.append(u[ok])
+            z.append(zz[ok])
+        pose_idx = np.concatenate(pose_idx)
+        rows = np.concatenate(rows)
+        uv = np.concatenate(uv)
+        z = np.concatenate(z)
+        if rows.size < 10:
+            return T_cur
+        pts_rows, point_idx = np.unique(rows, return_inverse=True)
+        n_pose, n_free, n_pts, n_obs = len(poses), len(poses) - 1, pts_rows.size, rows.size
+        T_cw0 = invert_T(np.array(poses))
+        x0 = np.concatenate([
+            np.concatenate([_rvec_tvec(T_cw0[k])[0].ravel(), T_cw0[k, :3, 3]]) for k in range(1, n_pose)
+        ] + [self.map.xyz_w[pts_rows].ravel()])
+        sigma = 1.2e-3 + 1.9e-3 * (z - 0.4) ** 2
+        fx, fy, cx, cy = K.fx, K.fy, K.cx, K.cy
+        free = pose_idx > 0
+        col_pose = 6 * (pose_idx[free] - 1)
+        col_pt = 6 * n_free + 3 * point_idx
+
+        def unpack(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            R = np.empty((n_pose, 3, 3))
+            t = np.empty((n_pose, 3))
+            dR = np.zeros((n_pose, 3, 3, 3))  # dR_ij / drvec_a as [a, i, j]
+            R[0], t[0] = T_cw0[0, :3, :3], T_cw0[0, :3, 3]
+            for k in range(1, n_pose):
+                Rk, J = cv2.Rodrigues(x[6 * (k - 1): 6 * (k - 1) + 3])
+                R[k], t[k], dR[k] = Rk, x[6 * (k - 1) + 3: 6 * k], J.reshape(3, 3, 3)
+            P = x[6 * n_free:].reshape(-1, 3)
+            return R, t, dR, P
+
+        def residuals(x: np.ndarray) -> np.ndarray:
+            R, t, _, P = unpack(x)
+            Pc = np.einsum("nij,nj->ni", R[pose_idx], P[point_idx]) + t[pose_idx]
+            Z = np.maximum(Pc[:, 2], 1e-6)
+            r = np.empty((n_obs, 3))
+            r[:, 0] = fx * Pc[:, 0] / Z + cx - uv[:, 0]
+            r[:, 1] = fy * Pc[:, 1] / Z + cy - uv[:, 1]
+            r[:, 2] = (Pc[:, 2] - z) / sigma * c.ba_depth_weight
+            return r.ravel()
+
+        from scipy.sparse import csr_matrix
+
+        def jacobian(x: np.ndarray) -> csr_matrix:
+            R, t, dR, P = unpack(x)
+            Pw = P[point_idx]
+            Pc = np.einsum("nij,nj->ni", R[pose_idx], Pw) + t[pose_idx]
+            Z = np.maximum(Pc[:, 2], 1e-6)
+            A = np.zeros((n_obs, 3, 3))  # d residual / d Pc
+            A[:, 0, 0] = fx / Z
+            A[:, 0, 2] = -fx * Pc[:, 0] / Z**2
+            A[:, 1, 1] = fy / Z
+            A[:, 1, 2] = -fy * Pc[:, 1] / Z**2
+            A[:, 2, 2] = c.ba_depth_weight / sigma
+            J_pt = A @ R[pose_idx]  # (n, 3, 3)
+            dPc_dr = np.einsum("naij,nj->nia", dR[pose_idx], Pw)  # (n, 3, 3): d Pc_i / d rvec_a
+            J_pose = np.concatenate([A @ dPc_dr, A], axis=2)[free]  # (f, 3, 6)
+            r_all = np.arange(3 * n_obs).reshape(n_obs, 3)
+            rows_pt = np.repeat(r_all, 3, axis=1).ravel()
+            cols_pt = (col_pt[:, None, None] + np.arange(3)[None, None, :]).repeat(3, axis=1).ravel()
+            rows_po = np.repeat(r_all[free], 6, axis=1).ravel()
+            cols_po = (col_pose[:, None, None] + np.arange(6)[None, None, :]).repeat(3, axis=1).ravel()
+            data = np.concatenate([J_pt.ravel(), J_pose.ravel()])
+            return csr_matrix((data, (np.concatenate([rows_pt, rows_po]), np.concatenate([cols_pt, cols_po]))),
+                              shape=(3 * n_obs, x.size))
+
+        from scipy.optimize import least_squares
+
+        sol = least_squares(residuals, x0, jac=jacobian, method="trf", loss="huber", f_scale=c.ba_huber_px,
+                            max_nfev=c.ba_max_nfev, x_scale="jac", tr_solver="lsmr")
+        R, t, _, P = unpack(sol.x)
+        T_wc = invert_T(make_T(R, t))
+        for k in range(1, n_pose - 1):
+            window[k].T_world_camera = T_wc[k]
+        self.map.xyz_w[pts_rows] = P
+        return T_wc[-1]
+
+
+def run_sequence(folder: str, config: OdometryConfig | None = None, max_frames: int | None = None) -> dict:
+    """Track a TUM-layout folder; returns ATE/RPE/per-axis metrics, fps (odometry only) and counts.
+
+    Frames are decoded before the clock starts, so ``fps`` is the odometry's own rate on this machine.
+    """
+    import time
+
+    from skyscout.metrics.trajectory import evaluate
+    from skyscout.sources.tum import TumRgbdReader
+
+    reader = TumRgbdReader(folder, max_frames=max_frames)
+    frames = list(reader)
+    odo = RgbdOdometry(config or OdometryConfig(), reader.intrinsics)
+    t0 = time.perf_counter()
+    results = [odo.update(f) for f in frames]
+    elapsed = time.perf_counter() - t0
+    tracked = [r for r in results if r.pose is not None]
+    out: dict = {
+        "frames": len(frames),
+        "tracked": len(tracked),
+        "resets": odo.reset_counter,
+        "keyframes": sum(r.keyframe for r in results),
+        "fps": len(frames) / elapsed if elapsed > 0 else float("nan"),
+        "median_inliers": float(np.median([r.inliers for r in tracked])) if tracked else 0.0,
+        "reader": {k: v for k, v in reader.stats.items() if k in ("pairs", "yielded", "skipped")},
+    }
+    if reader.has_groundtruth and len(tracked) >= 3:
+        m = evaluate(np.array([r.t for r in tracked]), np.array([r.pose for r in tracked]), reader.gt_times,
+                     reader.gt_poses, n_frames=len(frames))
+        out["metrics"] = {k: v for k, v in m.as_dict().items() if k != "T_ref_est"}
+    return out
+
+
+def _main(argv: list[str] | None = None) -> int:
+    import argparse
+    import json
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m skyscout.slam.odometry",
+                                description="F2M RGB-D odometry on a TUM-layout folder: ATE, RPE, fps (JSON)")
+    p.add_argument("folder")
+    p.add_argument("--frames", type=int, default=None, help="first N frames only")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="OdometryConfig override")
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    overrides = dict(s.split("=", 1) for s in a.set)
+    cfg = OdometryConfig.model_validate({**OdometryConfig().model_dump(), **overrides})
+    sys.stdout.write(json.dumps(run_sequence(a.folder, cfg, a.frames), indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
