@@ -27,15 +27,18 @@ from skyscout.messages import ImuSample, PoseEstimate, RangeSample
 log = logging.getLogger("bench")
 
 # the height course (src/skyscout/sim/scenes/height-course.yaml): 6 m legs, a 1.0 m and a 0.8 m table
-# under legs 2 and 4 (axis-aligned here, covering the path where it crosses them), and a 0.4 m box where
-# the vehicle brakes for the first corner (tilted beam: it also hits the box's side)
+# under legs 2 and 4 (axis-aligned here, covering the path where it crosses them), and a 0.5 m box by
+# the first corner, where the vehicle hovers over it for a while
 COURSE = Scene(
     boxes=(
         Box((6.6, 1.2, 0.0), (7.8, 2.4, 1.0)),
         Box((16.2, 1.2, 0.0), (17.4, 2.4, 0.8)),
-        Box((4.2, 2.9, 0.0), (4.7, 3.4, 0.4)),
+        Box((4.4, 2.6, 0.0), (5.2, 3.4, 0.5)),
     )
 )
+# 3 m legs at 1 m with a 0.5 m box where the vehicle brakes for a corner: the tilted beam also hits the
+# box's side, between the floor and the 0.3 m gate
+EDGE = Scene(boxes=(Box((2.0, 0.8, 0.0), (2.8, 1.6, 0.5)),))
 # white noise as configured for the estimator (kalman.accel_std_m_s2 = 0.1 allows for vibration), a
 # constant accelerometer bias like the simulator's random walk reaches in a few minutes, 30 Hz odometry
 NOISE = dict(accel_std_m_s2=0.1, accel_bias_m_s2=(0.02, -0.02, 0.05), range_std_m=0.003, pose_std_m=0.005,
@@ -90,6 +93,7 @@ def ablation() -> None:
                     (24.0, (8, 0, 1.2)), (25.0, (8, 0, 1.2))]),  # fmt: skip
         Scene(tilt), seed=3, **NOISE,  # type: ignore[arg-type]
     )
+    edge = simulate_flight(zigzag_trajectory(), EDGE, seed=1, **NOISE)  # type: ignore[arg-type]
     climb = simulate_flight(  # 2 m/s peak climb to 3 m
         Trajectory([(0.0, (0, 0, 0.1)), (0.5, (0, 0, 0.1)), (2.7, (0, 0, 3.0)), (3.5, (0, 0, 3.0))]),
         seed=4, **NOISE,  # type: ignore[arg-type]
@@ -108,11 +112,12 @@ def ablation() -> None:
         ("- take-off prior & refinement", {"takeoff_prior": False, "refine": False}),
         ("- odometry carry-over", {"odometry_carry": False}),
         ("- innovation gate", {"innovation_gate_sigma": 0.0}),
+        ("- accelerometer bias tracking", {"accel_bias_tau_s": 0.0}),
         ("- plane every sample (200 ms)", {"plane_period_s": 0.2}),
         ("baseline ransac", {"baseline": "ransac"}),
     ]
-    log.info("%-37s %8s %8s %9s %9s %9s %9s %7s %10s %10s %9s %8s", "variant", "rms cm", "max cm", "obj. cm",
-             "angle deg", "dist cm", "t-off cm", "no est", "tilt rms", "tilt deg", "climb cm", "ms/smp")  # fmt: skip
+    log.info("%-37s %8s %8s %9s %9s %9s %9s %7s %10s %10s %9s %8s %8s", "variant", "rms cm", "max cm", "obj. cm",
+             "angle deg", "dist cm", "t-off cm", "no est", "tilt rms", "tilt deg", "climb cm", "edge cm", "ms/smp")  # fmt: skip
     for name, upd in variants:
         cfg = HeightConfig(**upd)
         est, t, err, _ = run(cfg, course)
@@ -121,12 +126,13 @@ def ablation() -> None:
         est_tilt, _, err_ti, _ = run(cfg, tilted)
         plane = est.plane or Plane.level(math.nan)
         log.info(
-            "%-37s %8.2f %8.2f %9.2f %9.3f %9.2f %9.2f %7d %10.2f %10.3f %9.2f %8.3f",
+            "%-37s %8.2f %8.2f %9.2f %9.3f %9.2f %9.2f %7d %10.2f %10.3f %9.2f %8.2f %8.3f",
             name, 100 * np.sqrt(np.nanmean(err**2)), 100 * np.nanmax(np.abs(err)), 100 * np.nanmax(np.abs(err[obj])),
             plane_angle_deg(plane, Plane.level(0.0)), 100 * plane_distance_m(plane, Plane.level(0.0)),
             100 * np.nanmax(np.abs(err_to)), int(np.isnan(err_to).sum()), 100 * np.sqrt(np.nanmean(err_ti**2)),
             plane_angle_deg(est_tilt.plane, tilt) if est_tilt.plane else math.nan,
-            100 * np.nanmax(np.abs(run(cfg, climb)[2])), 1e3 * np.median(t),
+            100 * np.nanmax(np.abs(run(cfg, climb)[2])), 100 * np.nanmax(np.abs(run(cfg, edge)[2])),
+            1e3 * np.median(t),
         )  # fmt: skip
 
 

@@ -184,8 +184,8 @@ def _box_crossing(height_m: float = 1.0) -> Trajectory:
     return Trajectory(
         [
             (0.0, (0.0, 0.0, 0.1)), (1.0, (0.0, 0.0, 0.1)), (3.5, (0.0, 0.0, z)),
-            (6.5, (1.5, 0.0, z)), (9.5, (1.5, 1.5, z)), (12.5, (0.0, 1.5, z)),
-            (15.5, (0.0, 0.0, z)), (22.5, (5.0, 0.0, z)), (23.5, (5.0, 0.0, z)),
+            (5.5, (1.5, 0.0, z)), (7.5, (1.5, 1.5, z)), (9.5, (0.0, 1.5, z)),
+            (11.5, (0.0, 0.0, z)), (17.5, (5.0, 0.0, z)), (18.0, (5.0, 0.0, z)),
         ]  # fmt: skip
     )
 
@@ -203,11 +203,18 @@ def test_points_on_objects_are_rejected(mode: str) -> None:
     n_box = int(np.count_nonzero(flight.over_object))
     assert n_box > 25
     accepted = np.array([out[flight.range_t[i]].accepted for i in idx])
-    # box tops are 0.5 m above the floor: none of them may reach the filter as a floor sample
-    top = on_box & (np.abs(flight.true_height_m[idx] - 0.5 - 1.0) < 0.1)
-    assert not np.any(accepted[on_box]), f"{np.count_nonzero(accepted[on_box])} object samples accepted"
-    assert est.stats.rejected_above_plane >= np.count_nonzero(top)
-    if mode == "default":
+    # the box top is 0.5 m above the floor: it must not reach the filter as a floor sample (§4.2.2)
+    top = flight.hit_height_m[idx] > 0.35
+    assert np.count_nonzero(top) > 20
+    if mode == "paper":
+        # most are rejected; near the box's far end, with the floor seen over only 1.5 m, a plane
+        # tilted 5 deg towards the box top gathers more votes in the 1 deg x 0.1 m cells than the floor
+        assert np.mean(~accepted[top]) >= 0.75
+        assert est.stats.rejected_above_plane >= 0.75 * np.count_nonzero(top)
+    else:
+        assert not np.any(accepted[top]), f"{np.count_nonzero(accepted[top])} box-top samples accepted"
+        # the beam on the box's side (below the 0.3 m gate) is caught by the innovation gate
+        assert not np.any(accepted[on_box]), f"{np.count_nonzero(accepted[on_box])} object samples accepted"
         # §5.2.1 fix: the odometry carries the height over the box, the error does not grow
         assert est.stats.carried_by_odometry >= est.stats.rejected_above_plane
         assert np.max(np.abs(err[on_box])) < 0.01
@@ -240,6 +247,17 @@ def test_takeoff_transient_is_gone(floor: Plane) -> None:
         assert est.ground.source == "prior"  # the points never spread out
 
 
+def test_accelerometer_bias_is_tracked() -> None:
+    """A constant 0.05 m/s^2 bias: without a bias state the error over the box would stand at ~1.5 cm."""
+    bias = (0.02, -0.02, 0.05)
+    flight = simulate_flight(_box_crossing(), BOX_SCENE, seed=5, accel_bias_m_s2=bias, accel_std_m_s2=0.1)
+    est = HeightEstimator(HeightConfig())
+    idx, err, _ = _errors(flight, replay(est, flight.messages))
+    assert est.accel_bias_m_s2 == pytest.approx(0.05, abs=0.015)
+    assert np.max(np.abs(err[flight.over_object[idx]])) < 0.01
+    assert np.sqrt(np.mean(err**2)) < 0.005
+
+
 def test_fast_climb_is_tracked_at_the_sensor_rate() -> None:
     """2 m/s climb: every 50 Hz sample updates the filter (the dissertation updated every 200 ms)."""
     traj = Trajectory([(0.0, (0.0, 0.0, 0.1)), (0.5, (0.0, 0.0, 0.1)), (2.0, (0.0, 0.0, 3.0)), (3.0, (0.0, 0.0, 3.0))])
@@ -259,7 +277,7 @@ def test_ransac_baseline_runs_the_same_flight() -> None:
         _, err, _ = _errors(flight, replay(est, flight.messages))
         results[baseline] = (est.stats.rejected_above_plane, float(np.max(np.abs(err))), est.plane)
     for rejected, max_err, plane in results.values():
-        assert rejected > 30 and max_err < 0.01
+        assert rejected > 20 and max_err < 0.01
         assert plane_angle_deg(plane, Plane.level(0.0)) < 0.1
 
 

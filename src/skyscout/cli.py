@@ -150,6 +150,29 @@ def height_test(
         typer.echo(f"run folder: {result['run_dir']}")
 
 
+@app.command("height-log")
+def height_log(
+    path: Annotated[Path, typer.Argument(help="An ArduPilot CTUN csv (SonAlt, BarAlt), e.g. *_ctun.csv.")],
+    as_json: JsonOpt = False,
+) -> None:
+    """Run the height estimator on a real sonar log (no IMU: constant-velocity process) and count rejections."""
+    from skyscout.sources.ardupilot_log import run_height_on_log
+
+    r = run_height_on_log(path)
+    _emit(
+        {
+            "log": str(r.path),
+            "readings": r.readings,
+            "accepted": r.accepted,
+            "rejected": r.rejected,
+            "malformed_rows": r.malformed_rows,
+            "height_m_min": round(float(r.height_m.min()), 3) if len(r.height_m) else None,
+            "height_m_max": round(float(r.height_m.max()), 3) if len(r.height_m) else None,
+        },
+        as_json,
+    )
+
+
 def main() -> None:
     """Entry point: known failures become one line on stderr and exit code 2."""
     try:

@@ -4,7 +4,7 @@ Two modes (``HeightConfig.mode``):
 
 * ``paper`` reproduces the dissertation's §4.2 as written: theta 0-360 deg x phi 0-180 deg in 1 deg bins,
   rho -1..3 m in 0.1 m bins (2,592,000 cells), 4-cell sliding-window peak search every 200 ms, the point
-  (x, y, z - range), no tilt correction, no take-off prior, no carry-over across rejected samples.
+  (x, y, z - range), the height z - z_plane(x, y), no take-off prior, no carry-over across rejected samples.
   ``HeightConfig.effective()`` substitutes these values whatever the other fields say.
 * ``default`` uses the fields below; each place where it differs from the paper is one field, so the
   differences can be switched off one by one (``benchmarks/height_hough.py --ablation``, docs/height.md).
@@ -39,6 +39,9 @@ class RansacConfig(_Block):
     iterations: int = Field(100, ge=1, le=100_000)  # P(all-outlier triples) = (1 - 0.7^3)^100 ~ 1e-18
     inlier_threshold_m: float = Field(0.03, gt=0.0)
     max_points: int = Field(1000, ge=3)  # random subset per fit: bounds the cost on long flights
+    # candidate planes steeper than this are not floors (the Hough's cone_deg): without it a straight
+    # flight line, which lies in a whole pencil of planes, can give a vertical "floor"
+    max_tilt_deg: float = Field(15.0, gt=0.0, le=90.0)
     seed: int = Field(0, ge=0)
 
 
@@ -75,13 +78,17 @@ class HeightConfig(_Block):
     observation: Literal["beam", "plane"] = "beam"
     tilt_correction: bool = True  # the point is p + R (offset + (0, 0, -range)), not (x, y, z - range)
     interpolate_pose: bool = True  # odometry position interpolated to the rangefinder sample time
-    takeoff_prior: bool = True  # level floor through the take-off point until the points spread out
+    takeoff_prior: bool = True  # level floor at the points' median z until the points spread out
     takeoff_spread_m: float = Field(0.5, gt=0.0)  # §5.2.1 fix: 2-sigma horizontal spread that ends the prior
     refine: bool = True  # least-squares fit of the inliers near the peak plane (sub-bin accuracy)
     refine_band_m: float = Field(0.15, gt=0.0)  # first inlier band around the Hough plane
     refine_tight_band_m: float = Field(0.03, gt=0.0)  # second band around the first fit (>= 3 sigma)
     prior_tilt_std_deg: float = Field(2.0, gt=0.0)  # level-floor prior on the fitted slopes
     odometry_carry: bool = True  # §5.2.1 fix: odometry height above the plane carries rejected samples
+    # the 3-state filter has no accelerometer bias: a bias b leaves a standing error ~ b / bandwidth^2,
+    # largest while only the (noisier) odometry holds the estimate. Its corrections to z-dot average
+    # -b per second, so their slow mean is subtracted from the IMU input (0 = off)
+    accel_bias_tau_s: float = Field(10.0, ge=0.0)
     innovation_gate_sigma: float = Field(4.0, ge=0.0)  # reject samples this far from the prediction (0 = off)
     gate_reset_samples: int = Field(25, ge=1)  # this many gated in a row, odometry not agreeing: restart
     hough: HoughConfig = HoughConfig()
@@ -106,6 +113,7 @@ class HeightConfig(_Block):
                 refine=False,
                 odometry_carry=False,
                 innovation_gate_sigma=0.0,
+                accel_bias_tau_s=0.0,
                 hough=paper_hough,
             )
         )

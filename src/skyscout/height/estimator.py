@@ -29,6 +29,7 @@ _BEAM_BODY = np.array([0.0, 0.0, -1.0])  # the rangefinder looks down the body z
 _MAX_EXTRAPOLATION_S = 0.1  # pose extrapolation beyond the newest odometry sample
 _IMU_QUEUE_S = 0.5  # IMU samples wait this long for a rangefinder sample before being integrated
 _MAX_IMU_HALF_PERIOD_S = 0.025  # a gap in the IMU stream is not a 20 Hz IMU
+_BIAS_LEARN_MAX_SPEED_VAR = 0.05**2  # (m/s)^2: z-dot must be this certain before bias learning
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +115,8 @@ class HeightEstimator:
         # not average it away; it is added to the published variance ("consider" covariance)
         self._plane_var = 0.0
         self._g = np.array([0.0, 0.0, c.kalman.gravity_m_s2])
+        self.accel_bias_m_s2 = 0.0  # vertical accelerometer bias estimate (accel_bias_tau_s)
+        self._t_update = math.nan  # last filter observation, for the bias rate
 
     # ------------------------------------------------------------------ inputs
     def update_odometry(self, pose: PoseEstimate) -> None:
@@ -181,7 +184,7 @@ class HeightEstimator:
             self.stats.rejected_innovation += 1
             return self._publish(sample.t, plane, accepted=False)
         started = not self.kalman.initialised
-        self.kalman.update(h, var)  # §4.2.1: the observation (the first one starts the filter)
+        self._observe(sample.t, h, var)  # §4.2.1: the observation (the first one starts the filter)
         if started and math.isfinite(self._accel_pending):
             self.kalman.set_acceleration(self._accel_pending)
         self.stats.accepted += 1
@@ -257,9 +260,24 @@ class HeightEstimator:
 
     def _vertical_accel(self, a_world: np.ndarray) -> float:
         plane = self.plane
+        a = a_world[2]
         if self._cfg.tilt_correction and plane is not None:
-            return float(plane.normal @ a_world) / plane.normal[2]  # height above a tilted floor
-        return float(a_world[2])
+            a = float(plane.normal @ a_world) / plane.normal[2]  # height above a tilted floor
+        return float(a) - self.accel_bias_m_s2
+
+    def _observe(self, t: float, h: float, var: float) -> None:
+        """Height update, and the accelerometer-bias estimate from the velocity correction it made."""
+        kf = self.kalman
+        v_before = float(kf.x[1])
+        # learn only once z-dot has converged: the start-up corrections are not the bias
+        converged = kf.initialised and kf.P[1, 1] < _BIAS_LEARN_MAX_SPEED_VAR
+        kf.update(h, var)
+        tau = self._cfg.accel_bias_tau_s if self._cfg.kalman.process == "imu" else 0.0
+        if tau > 0.0 and converged and math.isfinite(self._t_update) and t > self._t_update:
+            # corrections of z-dot average -(b - b_hat) dt; integrate them slowly into b_hat
+            dv = float(kf.x[1]) - v_before
+            self.accel_bias_m_s2 -= dv / tau
+        self._t_update = t
 
     def _advance(self, t: float) -> None:
         """Predict to ``t`` through the queued IMU samples (each one drives eq. 1 until the next)."""
@@ -314,7 +332,7 @@ class HeightEstimator:
         kf = self.kalman
         g = self._cfg.innovation_gate_sigma
         agrees = g <= 0.0 or (h - kf.x[0]) ** 2 <= g * g * (kf.P[0, 0] + var)
-        kf.update(h, var)
+        self._observe(self._t, h, var)
         self.stats.carried_by_odometry += 1
         return bool(agrees)
 

@@ -99,9 +99,6 @@ class GroundPlane:
             self.source = "prior"  # §5.2.1 fix: level floor until the plane is well posed
             return Plane.level(float(np.median(self._points.points()[:, 2])))
         self.source = c.baseline
-        if isinstance(self.backend, HoughAccumulator):
-            peak = self.backend.peak()
-            return None if peak is None or peak.votes == 0 else peak.plane
         return self.backend.plane()
 
     def _refine(self, ref: Plane) -> PlaneFit | None:

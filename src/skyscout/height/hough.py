@@ -13,7 +13,7 @@ Normal grids:
   near phi = 0 the 360 theta cells are one and the same direction.
 * ``cone`` (default): unit normals n = (u, v, sqrt(1 - u^2 - v^2)) on a regular (u, v) grid of
   ``angle_step_deg`` spacing inside ``cone_deg`` of vertical: uniform angular resolution, no pole, each
-  plane once. 31 x 31 normals (709 inside 15 deg) x 80 rho cells = 77k cells.
+  plane once. 29 x 29 normals (681 inside 15 deg) x 80 rho cells = 67k cells.
 """
 
 from __future__ import annotations
@@ -155,3 +155,8 @@ class HoughAccumulator:
         a, b, c = np.unravel_index(int(np.argmax(block)), block.shape)
         cell = (int(rows[a]), int(j + b), int(k + c))
         return HoughPeak(self._plane_of(*cell), int(block[a, b, c]), int(S[i, j, k]), cell)
+
+    def plane(self) -> Plane | None:
+        """The peak's plane (None before any vote landed in the accumulator)."""
+        peak = self.peak()
+        return None if peak is None or peak.votes == 0 else peak.plane

@@ -24,7 +24,8 @@ def ransac_plane(points_m: np.ndarray, config: RansacConfig, rng: np.random.Gene
     a, b, c = P[tri[:, 0]], P[tri[:, 1]], P[tri[:, 2]]
     n = np.cross(b - a, c - a)
     norm = np.linalg.norm(n, axis=1)
-    ok = norm > 1e-12
+    # non-degenerate triples whose plane is near level (floor candidates)
+    ok = (norm > 1e-12) & (np.abs(n[:, 2]) >= np.cos(np.radians(config.max_tilt_deg)) * norm)
     if not ok.any():
         return None
     n = n[ok] / norm[ok, None]
@@ -36,6 +37,8 @@ def ransac_plane(points_m: np.ndarray, config: RansacConfig, rng: np.random.Gene
         return Plane(n[best], rho[best])
     mean = Q.mean(axis=0)
     normal = np.linalg.svd(Q - mean, full_matrices=False)[2][-1]  # total least squares
+    if abs(normal[2]) < np.cos(np.radians(config.max_tilt_deg)):  # inliers on a line: keep the triple's plane
+        return Plane(n[best], rho[best])
     return Plane(normal, float(normal @ mean))
 
 

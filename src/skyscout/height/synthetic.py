@@ -112,6 +112,7 @@ class Flight:
     true_height_m: np.ndarray  # body origin above the floor plane, vertical
     over_object: np.ndarray  # the beam hit a box, not the floor
     true_position_m: np.ndarray  # (N, 3) at the range samples
+    hit_height_m: np.ndarray  # where the beam hit, above the floor (0 on the floor, NaN: no target)
 
 
 def simulate_flight(
@@ -158,10 +159,13 @@ def simulate_flight(
     noise = range_std_m * rng.standard_normal(tr.shape)
     floor, floor_only = scene.floor, Scene(scene.floor)
     objects = np.zeros(tr.shape, dtype=bool)
+    hit = np.full(tr.shape, math.nan)
     for k, t in enumerate(tr):
         origin, beam = p[k] + R[k] @ offset, -R[k][:, 2]
         r = scene.ray(origin, beam)
         objects[k] = r < floor_only.ray(origin, beam) - 1e-9
+        if math.isfinite(r):
+            hit[k] = floor.height_above_m(origin + r * beam)
         if r > max_range_m:
             sample = RangeSample(t, math.inf, RangeStatus.NO_TARGET)
         else:
@@ -169,7 +173,7 @@ def simulate_flight(
         msgs.append((t, 2, sample))
     heights = (p @ floor.normal - floor.rho_m) / floor.normal[2]
     msgs.sort(key=lambda m: (m[0], m[1]))
-    return Flight([m[2] for m in msgs], tr, heights, objects, p)  # type: ignore[misc]
+    return Flight([m[2] for m in msgs], tr, heights, objects, p, hit)  # type: ignore[misc]
 
 
 def replay(estimator: HeightEstimator, messages: Iterable[object]) -> dict[float, HeightEstimate]:
