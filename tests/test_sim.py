@@ -203,3 +203,22 @@ def test_a_hard_landing_is_a_crash_and_a_gentle_one_is_not(room):
     for _ in range(600):
         sim.step(np.zeros(4))
     assert sim.crash is None
+
+
+def test_drifting_odometry_is_seeded_and_drifts_like_a_random_walk():
+    from skyscout.config import DriftingOdometryConfig
+    from skyscout.messages import GroundTruth
+    from skyscout.sim.odometry import DriftingOdometry
+
+    cfg = DriftingOdometryConfig(drift_m_per_sqrt_s=0.01, yaw_drift_rad_per_sqrt_s=0.0, noise_m=0.0)
+
+    def final_drift(seed: int) -> np.ndarray:
+        odo = DriftingOdometry(cfg, np.random.default_rng(seed))
+        for k in range(3001):  # 100 s at 30 Hz, standing still at the origin
+            pose = odo.update(GroundTruth(k / 30, np.eye(4), np.zeros(3)))
+        return pose.position_m
+
+    finals = np.array([final_drift(s) for s in range(40)])
+    assert np.array_equal(final_drift(3), final_drift(3))
+    # a random walk of 1 cm/sqrt(s) spreads to 10 cm after 100 s (per axis)
+    assert np.std(finals) == pytest.approx(0.10, rel=0.25)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -62,7 +62,6 @@ class FlightResult:
     estimate: np.ndarray
     run_dir: Path | None = None
     max_hold_error_m: float = 0.0
-    extra: dict = field(default_factory=dict)
 
 
 def _yaw_towards(frm: np.ndarray, to: np.ndarray, default: float) -> float:

@@ -14,7 +14,7 @@ import numpy as np
 
 from skyscout.config import SimConfig
 from skyscout.errors import SimulationError
-from skyscout.messages import GroundTruth, ImuSample, Message, RangeSample, RgbdFrame
+from skyscout.messages import GroundTruth, Message
 from skyscout.geometry import make_T, quat_wxyz_to_matrix
 from skyscout.sim.crash import Crash, CrashDetector
 from skyscout.sim.gl import create_gl_context
@@ -125,5 +125,3 @@ class Simulator:
             self.camera.close()
             self.camera = None
 
-
-__all__ = ["Simulator", "build_model", "steps_per_sample", "ImuSample", "RangeSample", "RgbdFrame"]
