@@ -214,6 +214,17 @@ class TumRgbdReader:
         self.has_groundtruth = self.gt_times.size > 0
 
     # ------------------------------------------------------------------ bookkeeping
+    def _decode(self, t: float, data: np.ndarray, flags: int, kind: str, name: str) -> np.ndarray | None:
+        """Decode image bytes; a corrupt image is counted as ``<kind>_corrupt`` and gives None."""
+        try:
+            image = cv2.imdecode(data, flags) if data.size else None
+        except cv2.error as exc:
+            self._skip(t, f"{kind}_corrupt", str(exc))
+            return None
+        if image is None:
+            self._skip(t, f"{kind}_corrupt", name)
+        return image
+
     def _skip(self, t: float, reason: str, detail: str = "") -> None:
         self._skipped[reason] += 1
         self._skipped_frames.append((t, reason))
@@ -271,26 +282,16 @@ class TumRgbdReader:
             # libjpeg decodes a truncated JPEG with only a warning (grey lower part): refuse it here
             self._skip(t, "rgb_truncated", rgb_name)
             return None
-        try:
-            bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-        except cv2.error as exc:
-            self._skip(t, "rgb_corrupt", str(exc))
-            return None
+        bgr = self._decode(t, data, cv2.IMREAD_COLOR, "rgb", rgb_name)
         if bgr is None:
-            self._skip(t, "rgb_corrupt", rgb_name)
             return None
         try:
             depth_bytes = np.fromfile(self.folder / depth_name, dtype=np.uint8)
         except OSError:
             self._skip(t, "depth_missing", depth_name)
             return None
-        try:
-            raw = cv2.imdecode(depth_bytes, cv2.IMREAD_UNCHANGED) if depth_bytes.size else None
-        except cv2.error as exc:
-            self._skip(t, "depth_corrupt", str(exc))
-            return None
+        raw = self._decode(t, depth_bytes, cv2.IMREAD_UNCHANGED, "depth", depth_name)
         if raw is None:
-            self._skip(t, "depth_corrupt", depth_name)
             return None
         if raw.ndim != 2 or raw.shape != bgr.shape[:2]:
             self._skip(t, "depth_shape_mismatch", f"{raw.shape} vs {bgr.shape[:2]}")
