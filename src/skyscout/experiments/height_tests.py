@@ -151,13 +151,7 @@ def run_height_flight(spec: HeightTestSpec, seed: int, settings: Settings, heigh
     xy, s_path = densify(scene.path("zigzag"))
     z_path = spec.altitude_m(s_path, float(s_path[-1]))
     odometry = DriftingOdometry(settings.sim.odometry, np.random.default_rng([seed, 7]))
-    latest_pose = {}
-
-    def vision(gt):
-        latest_pose["pose"] = odometry.update(gt)
-        return latest_pose["pose"]
-
-    flight = SimFlight(scene, settings, vision=vision)
+    flight = SimFlight(scene, settings, vision=odometry.update)  # the autopilot's vision = the drifting odometry
     ap = flight.autopilot
     est = HeightEstimator(height)
     timer = _GroundTimer(est.ground)  # instrumentation stays in the runner: blocks never read a clock

@@ -463,7 +463,7 @@ class RgbdOdometry:
         if rows.size < 10:
             return T_cur
         pts_rows, point_idx = np.unique(rows, return_inverse=True)
-        n_pose, n_free, n_pts, n_obs = len(poses), len(poses) - 1, pts_rows.size, rows.size
+        n_pose, n_free, n_obs = len(poses), len(poses) - 1, rows.size
         T_cw0 = invert_T(np.array(poses))
         x0 = np.concatenate([
             np.concatenate([_rvec_tvec(T_cw0[k])[0].ravel(), T_cw0[k, :3, 3]]) for k in range(1, n_pose)
