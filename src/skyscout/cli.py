@@ -247,6 +247,17 @@ def explore(
         raise typer.Exit(1)
 
 
+def _register_subcommands() -> None:
+    """Commands defined beside their runners (hardware path, campaigns) add themselves to ``app``."""
+    from skyscout import cli_campaign, cli_hardware
+
+    cli_hardware.register(app)
+    cli_campaign.register(app)
+
+
+_register_subcommands()
+
+
 def main() -> None:
     """Entry point: known failures become one line on stderr and exit code 2."""
     try:

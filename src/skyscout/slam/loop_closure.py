@@ -16,7 +16,9 @@ For a new node (already added to the ``Memory``, so it is in STM):
    - rule V2 (map consistency, ``check_prior``): the pose the loop implies for the query,
      T_world_candidate @ T_candidate_query, may differ from the query's current (odometry) pose by at most
      ``max_jump_m`` + ``drift_ratio`` * L in translation and ``max_jump_deg`` + ``drift_deg_per_m`` * L in
-     rotation, L = odometry path length between the two nodes (the drift odometry can have accumulated).
+     rotation, L = the odometry path the query's pose has drifted over: the path between the two nodes, or
+     the path since the last accepted loop closure when that is shorter (the map was corrected there, so a
+     long flight does not widen the bound to metres and let a far look-alike through).
    Repeating textures (perceptual aliasing) pass step 1 but fail V1 (the matched points are not related by
    one rigid transform) or V2 (a rigid but far-away look-alike).
 4. the first verified hypothesis becomes a loop link candidate -> query with ``T_from_to`` =
@@ -176,6 +178,7 @@ class LoopClosureDetector:
         self.odometry_config = odometry_config or OdometryConfig()
         c = self.config
         self.information = information_matrix(c.sigma_rot_rad, c.sigma_trans_m)
+        self._last_loop_path_m: float | None = None  # query path length at the last accepted loop
 
     def hypotheses(self, node_id: int) -> list[tuple[int, float]]:
         """[(WM node id, similarity)] best first (ties: newest first); STM never searched."""
@@ -190,6 +193,8 @@ class LoopClosureDetector:
         implied = k.T_world_camera @ T_candidate_query
         jump = invert_T(q.T_world_camera) @ implied
         path = abs(q.path_m - k.path_m)
+        if self._last_loop_path_m is not None:  # drift since the last correction, not since take-off
+            path = min(path, max(q.path_m - self._last_loop_path_m, 0.0))
         dt, dr = float(np.linalg.norm(jump[:3, 3])), rotation_deg(jump[:3, :3])
         bound_t, bound_r = c.max_jump_m + c.drift_ratio * path, c.max_jump_deg + c.drift_deg_per_m * path
         if dt > bound_t or dr > bound_r:
@@ -223,6 +228,7 @@ class LoopClosureDetector:
             link = Link("loop", cand_id, node_id, v.T_candidate_query, self.information)
             self.memory.add_link(link)
             self.memory.mark_revisited(cand_id)
+            self._last_loop_path_m = query.path_m
             retrieved += [i for i in self.memory.retrieve_neighbours(cand_id) if i not in retrieved]
             log.info("loop closure %d -> %d: score %.3f, %d inliers of %d", cand_id, node_id, score, v.inliers,
                      v.matches)
