@@ -16,6 +16,7 @@ from skyscout.configbase import ConfigBlock as _Block
 from skyscout.errors import ConfigError
 from skyscout.explore.config import ExploreConfig
 from skyscout.fusion.config import FusionConfig
+from skyscout.hardware_config import HardwareConfig
 from skyscout.height.config import HeightConfig
 from skyscout.planning.config import PlanningConfig
 from skyscout.slam.backend_config import LoopClosureConfig, MemoryConfig, PoseGraphConfig
@@ -166,6 +167,7 @@ class Settings(_Block):
     explore: ExploreConfig = ExploreConfig()
     planning: PlanningConfig = PlanningConfig()
     mission: MissionConfig = MissionConfig()
+    hardware: HardwareConfig = HardwareConfig()
     run: RunConfig = RunConfig()
 
 
