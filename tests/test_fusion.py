@@ -68,7 +68,7 @@ def test_transition_and_selection_matrices():
 
 def test_block_filter_equals_dense_18_state_filter(flight):
     """Six vectorised 3-state filters == the dense 18-state KF with eq. 10's F and eq. 11's H."""
-    cfg = FusionConfig(gate_vision=False, gate_height=False, gate_imu=False)
+    cfg = FusionConfig(gate_vision=False, gate_height=False, gate_imu=False, vision_z_with_height=True)
     kf = FusionKalman(cfg)
     q = [cfg.jerk_psd_m2_s5] * 3 + [cfg.angular_jerk_psd_rad2_s5] * 3
     x = P = None
@@ -298,3 +298,44 @@ def test_height_estimate_on_a_tilted_floor():
     assert kf.update_height_estimate(est) is S.ACCEPTED
     assert kf.x[2, 0] == pytest.approx(1.3, abs=1e-4)
     assert kf.update_height_estimate(HeightEstimate(0.0, 5.0, 1e-6, n, rho, False)) is S.IGNORED
+
+
+def _hover_with_drifting_vision_z(cfg: FusionConfig) -> FusionKalman:
+    """Hover at z = 1.0 m for 4 s: heights say 1.0 m (50 Hz), the vision pose's z drifts up to +0.3 m (30 Hz)."""
+    kf = FusionKalman(cfg)
+    for k in range(1, 201):
+        t = k * 0.02
+        if k % 5 == 0 or k == 1:
+            T = make_T(np.eye(3), np.array([2.0, 3.0, 1.0 + 0.075 * t]))
+            kf.update_pose(PoseEstimate(t, T))
+        kf.update_height(t + 1e-4, 1.0, 0.003**2)
+    return kf
+
+
+def test_height_block_is_the_z_authority_and_never_fights_vision():
+    """Visual z drifting away from the height estimate: z follows the height, x/y/yaw still follow vision,
+    and nothing is re-initialised; letting vision observe z as well makes the two sources fight (§4.3)."""
+    kf = _hover_with_drifting_vision_z(FusionConfig())
+    s = kf.state
+    assert s.position_m[2] == pytest.approx(1.0, abs=0.01)
+    assert s.position_m[:2] == pytest.approx([2.0, 3.0], abs=1e-3)
+    assert kf.stats.recoveries == 0 and kf.stats.gated_vision == 0
+    both = _hover_with_drifting_vision_z(FusionConfig(vision_z_with_height=True))
+    assert both.stats.gated_vision + both.stats.gated_height > 0  # the conflict the default avoids
+
+
+def test_height_on_the_takeoff_floor_ignores_the_slam_frame_drift_of_the_plane():
+    """The height block's floor plane is estimated in the (drifting) SLAM frame: with the default
+    'takeoff_floor' reference a plane that moves 10 cm does not move the fused z."""
+    from skyscout.height.estimator import HeightEstimate
+
+    def est(t: float, rho: float) -> HeightEstimate:
+        return HeightEstimate(t, 1.0, 1e-4, np.array([0.0, 0.0, 1.0]), rho, True)
+
+    for ref, expect in (("takeoff_floor", 1.0), ("plane", 1.1)):
+        kf = FusionKalman(FusionConfig(height_reference=ref, gate_height=False))
+        kf.update_pose(PoseEstimate(0.0, make_T(np.eye(3), np.array([0.0, 0.0, 1.0]))))
+        kf.update_height_estimate(est(0.01, 0.0))  # floor at z = 0 under the take-off point
+        for k in range(2, 200):
+            kf.update_height_estimate(est(0.01 * k, 0.1))  # the plane estimate now says z = 0.1
+        assert kf.state.position_m[2] == pytest.approx(expect, abs=0.01), ref

@@ -123,6 +123,32 @@ def test_pose_jump_against_odometry_prior_is_rejected(scene: tuple[Features, Fea
     assert lc_off.detect(qid, K).accepted
 
 
+def test_jump_bound_counts_drift_since_the_last_loop_not_since_take_off(scene: tuple[Features, Features]) -> None:
+    """After 40 m of flight a true loop is accepted; 2 m later the same place is seen with the query 1.5 m
+    off. The path since take-off (~42 m) would allow 4.7 m; the drift since the last loop (~2 m) allows 0.7 m."""
+    fa, fb = scene
+    rng = np.random.default_rng(4)
+    mem = Memory(MemoryConfig(stm_size=2))
+    mem.add(0.0, T_WA, fa)
+    for i in range(8):  # back and forth: 8 x 5 m of odometry path
+        T = T_WA.copy()
+        T[:3, 3] += [5.0 if i % 2 == 0 else 0.0, 0.0, 0.0]
+        mem.add(1.0 + i, T, _filler(rng))
+    lc = LoopClosureDetector(mem, LoopClosureConfig(), OdometryConfig())
+    q1 = mem.add(10.0, T_WB, fb)
+    assert lc.detect(q1.id, K).accepted  # a true loop: the map is corrected here
+    for i in range(2):
+        mem.add(11.0 + i, T_WB @ make_T(np.eye(3), np.array([0.5 * (i + 1), 0.0, 0.0])), _filler(rng))
+    off = T_WB.copy()
+    off[:3, 3] += [1.5, 0.0, 0.0]
+    q2 = mem.add(13.0, off, fb)
+    assert q2.path_m - mem.node(1).path_m > 40.0
+    res = lc.detect(q2.id, K)
+    assert not res.accepted and "pose jump" in res.verifications[1].reason
+    fresh = LoopClosureDetector(mem, LoopClosureConfig(), OdometryConfig())  # no loop yet: whole path counts
+    assert fresh.detect(q2.id, K).accepted
+
+
 def test_retrieval_of_ltm_neighbours(scene: tuple[Features, Features]) -> None:
     """A candidate in WM whose graph neighbours were moved to LTM: they come back into WM."""
     fa, fb = scene

@@ -23,6 +23,15 @@ class FusionConfig(_Block):
     vision_position_std_m: float = Field(0.01, gt=0.0)  # per axis; PoseEstimate.covariance overrides it
     vision_angle_std_deg: float = Field(0.5, gt=0.0)  # roll, pitch, yaw from eqs. 6-8
     height_std_m: float = Field(0.003, gt=0.0)  # when a height observation carries no variance
+    # z authority: while the height block delivers (an accepted height within height_holdover_s), the vision
+    # pose observes x, y, roll, pitch, yaw only: visual z drifts and two z sources beyond each other's gate
+    # would re-initialise the filter back and forth. True: vision z is used as well.
+    vision_z_with_height: bool = False
+    height_holdover_s: float = Field(0.5, gt=0.0)
+    # the world z of a height estimate: "takeoff_floor" = the floor's z under the take-off point + height
+    # (a level floor, as indoors; the SLAM frame's z drift does not enter); "plane" = the height block's floor
+    # plane (estimated in the SLAM frame, so it inherits that frame's drift) at the current (x, y)
+    height_reference: Literal["takeoff_floor", "plane"] = "takeoff_floor"
     gyro_std_rad_s: float = Field(0.005, gt=0.0)  # white noise per IMU sample (body axes, isotropic)
     accel_std_m_s2: float = Field(0.1, gt=0.0)  # white noise + vibration per IMU sample (isotropic)
     # "euler_rates": body rates -> Euler rates through the kinematic matrix at the estimated roll, pitch;

@@ -190,6 +190,8 @@ class _Layout:
 
 
 _VISION = _Layout([0, 1, 2, 3, 4, 5], [0] * 6, (("vision", 0, 6),))
+_VISION_NO_Z = _Layout([0, 1, 3, 4, 5], [0] * 5, (("vision", 0, 5),))  # z from the height block
+_NO_Z = np.array([0, 1, 3, 4, 5])
 _HEIGHT = _Layout([2], [0], (("height", 0, 1),))
 _IMU = _Layout([0, 1, 2, 3, 4, 5], [2, 2, 2, 1, 1, 1], (("accel", 0, 3), ("gyro", 3, 6)))
 _ACCEL = _Layout([0, 1, 2], [2, 2, 2], (("accel", 0, 3),))
@@ -294,7 +296,7 @@ class FusionKalman:
         self._Pf = self._P.reshape(-1)
         self._t = -math.inf
         self._q = np.array([c.jerk_psd_m2_s5] * 3 + [c.angular_jerk_psd_rad2_s5] * 3)[:, None, None]
-        self._gate = {k: float(chi2.ppf(c.gate_probability, k)) for k in (1, 3, 6)}
+        self._gate = {k: float(chi2.ppf(c.gate_probability, k)) for k in (1, 3, 5, 6)}
         self._gate_on = {"vision": c.gate_vision, "height": c.gate_height, "accel": c.gate_imu, "gyro": c.gate_imu}
         self._burst: dict[str, int] = {}  # consecutive rejections per kind/reason
         self._vision_reset_counter: int | None = None
@@ -305,6 +307,8 @@ class FusionKalman:
         self.initialised = False
         self.stats = FusionStats()
         self.last_mahalanobis2: dict[str, float] = {}  # kind -> d^2 of its last observation (gated or not)
+        self._last_height_t = -math.inf  # time of the last accepted height observation
+        self._floor_z_m: float | None = None  # "takeoff_floor": the floor's z under the first height estimate
 
     # ------------------------------------------------------------------ state access
     @property
@@ -557,18 +561,21 @@ class FusionKalman:
             log.info("fusion: odometry reset_counter -> %d at t=%.3f: pose re-initialised", pose.reset_counter, t)
             return ObservationStatus.RESET
         self._vision_reset_counter = pose.reset_counter
-        (ok,) = self._observe(_VISION, z, r)
+        layout, zv, rv = _VISION, z, r
+        if not self.config.vision_z_with_height and t - self._last_height_t <= self.config.height_holdover_s:
+            layout, zv, rv = _VISION_NO_Z, z[_NO_Z], r[_NO_Z]  # the height block is the z authority
+        (ok,) = self._observe(layout, zv, rv)
         if ok:
             self.stats.vision_accepted += 1
             self._end_burst("vision")
             return ObservationStatus.ACCEPTED
         if self._gated("vision", t):
-            self._reinit_pose(z, r, T)
+            self._reinit_pose(zv, rv, T, layout)
             self.stats.recoveries += 1
             return ObservationStatus.RECOVERED
         return ObservationStatus.GATED
 
-    def _reinit_pose(self, z: np.ndarray, r: np.ndarray, T_meas: np.ndarray) -> None:
+    def _reinit_pose(self, z: np.ndarray, r: np.ndarray, T_meas: np.ndarray, layout: _Layout = _VISION) -> None:
         """Position and attitude := the new pose; velocity and acceleration rotated into the new frame.
 
         The new odometry frame differs from the old by R_new_old = R_meas R_est'; velocity and acceleration
@@ -582,7 +589,7 @@ class FusionKalman:
         self._x[_LIN, 2] = R_no @ self._x[_LIN, 2]
         blocks = self._P[_LIN][:, 1:, 1:]  # (3, 2, 2): velocity / acceleration block per axis
         self._P[_LIN, 1:, 1:] = np.einsum("ij,jkl->ikl", R2, blocks)
-        self._reinit(_VISION, z, r)
+        self._reinit(layout, z, r)
         self._reset_counter += 1
 
     def update_height(self, t: float, z_m: float, var_m2: float | None = None) -> ObservationStatus:
@@ -600,10 +607,12 @@ class FusionKalman:
         z, r = np.array([float(z_m)]), np.array([var])
         (ok,) = self._observe(_HEIGHT, z, r)
         if ok:
+            self._last_height_t = t
             self.stats.height_accepted += 1
             self._end_burst("height")
             return ObservationStatus.ACCEPTED
         if self._gated("height", t):
+            self._last_height_t = t
             self._reinit(_HEIGHT, z, r)
             self._reset_counter += 1
             self.stats.recoveries += 1
@@ -611,10 +620,11 @@ class FusionKalman:
         return ObservationStatus.GATED
 
     def update_height_estimate(self, estimate) -> ObservationStatus:  # estimate: height.HeightEstimate
-        """The height block's output: world z = floor z at the estimated (x, y) + height above the floor.
+        """The height block's output: world z = floor z + height above the floor.
 
-        The floor is ``plane_normal . p = plane_rho_m``; estimates the height block did not accept (carried
-        by its own model) are ignored, not fed back.
+        The floor is ``plane_normal . p = plane_rho_m``; with ``height_reference="takeoff_floor"`` its z is
+        taken once, under the first estimate (a level floor), otherwise at the current (x, y). Estimates the
+        height block did not accept (carried by its own model) are ignored, not fed back.
         """
         if not estimate.accepted:
             self.stats.ignored += 1
@@ -623,8 +633,13 @@ class FusionKalman:
         nz = float(n[2])
         if not nz > 1e-6:
             return self._reject("height", ObservationStatus.NOT_FINITE, float(estimate.t), " (vertical floor plane)")
-        x, y = (float(self._x[0, 0]), float(self._x[1, 0])) if self.initialised else (0.0, 0.0)
-        z_floor = (float(estimate.plane_rho_m) - float(n[0]) * x - float(n[1]) * y) / nz
+        if self._floor_z_m is not None and self.config.height_reference == "takeoff_floor":
+            z_floor = self._floor_z_m
+        else:
+            x, y = (float(self._x[0, 0]), float(self._x[1, 0])) if self.initialised else (0.0, 0.0)
+            z_floor = (float(estimate.plane_rho_m) - float(n[0]) * x - float(n[1]) * y) / nz
+            if self.initialised and math.isfinite(z_floor):
+                self._floor_z_m = z_floor
         return self.update_height(estimate.t, z_floor + float(estimate.height_m), estimate.variance_m2)
 
     def update_imu(self, sample: ImuSample) -> ObservationStatus:
