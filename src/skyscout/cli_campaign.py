@@ -2,8 +2,53 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
 import typer
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to the ``skyscout`` app."""
+    from skyscout.cli import _emit
+
+    @app.command("campaign")
+    def campaign(
+        spec: Annotated[Optional[Path], typer.Argument(help="Campaign spec YAML (see docs/campaign.md).")] = None,
+        preset: Annotated[Optional[str], typer.Option("--preset", help="A built-in spec: 'dissertation'.")] = None,
+        workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512,
+                                                       help="Local worker processes (default: the cores).")] = None,
+        scheduler: Annotated[Optional[str], typer.Option("--scheduler",
+                                                         help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
+        out: Annotated[Optional[Path], typer.Option("--out", help="Output folder (default: runs/campaign-NAME); "
+                                                    "the same folder again resumes.")] = None,
+        retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Run failed runs again too.")] = False,
+        as_json: Annotated[bool, typer.Option("--json", help="Print the aggregated numbers as one JSON object.")]
+        = False,
+    ) -> None:
+        """The dissertation's experiment matrix (or a spec's sweep) in parallel; resumable; report.html/md."""
+        from skyscout.campaign.runner import run_campaign
+        from skyscout.campaign.spec import load_spec
+        from skyscout.campaign.spec import preset as builtin
+        from skyscout.errors import InputError
+
+        if (spec is None) == (preset is None):
+            raise InputError("give a spec file or --preset dissertation (one of them)")
+        campaign_spec = builtin(preset) if preset else load_spec(spec)
+        folder = out or Path("runs") / f"campaign-{campaign_spec.name}"
+        summary = run_campaign(campaign_spec, folder, workers=workers, scheduler=scheduler, retry_failed=retry_failed)
+        if as_json:
+            typer.echo(json.dumps(summary))
+        else:
+            from skyscout.campaign.report import tables
+
+            for title, head, rows, _ in tables(summary["tables"]):
+                typer.echo(f"\n{title}")
+                typer.echo("  " + " | ".join(head))
+                for r in rows:
+                    typer.echo("  " + " | ".join(r))
+            typer.echo("")
+            _emit({k: v for k, v in summary.items() if k != "tables"}, False)
+        if summary["runs"]["failed"]:
+            raise typer.Exit(1)
