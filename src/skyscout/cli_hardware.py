@@ -1,9 +1,91 @@
 """CLI commands for the hardware path: autopilot-setup, fly, replay (issue 7); registered by ``skyscout.cli``."""
 
-from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
 
 import typer
+
+ConnectOpt = Annotated[Optional[str], typer.Option(
+    "--connect", help="pymavlink connection: tcp:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT, /dev/ttyACM0 "
+                      "(default: hardware.mavlink.connection).")]
+TopicsOpt = Annotated[Optional[list[str]], typer.Option(
+    "--topics", help="Topic override KIND=/topic (KIND: color_image, depth_image, camera_info, rangefinder, imu, "
+                     "groundtruth_odom); repeatable.")]
+
+
+def _with_connect(settings, connect: str | None):
+    if connect is None:
+        return settings
+    hw = settings.hardware
+    return settings.model_copy(update={"hardware": hw.model_copy(
+        update={"mavlink": hw.mavlink.model_copy(update={"connection": connect})})})
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to the ``skyscout`` app."""
+    from skyscout.cli import ConfigOpt, JsonOpt, SetOpt, _emit, _settings
+
+    @app.command("autopilot-setup")
+    def autopilot_setup(
+        connect: ConnectOpt = None,
+        apply: Annotated[bool, typer.Option("--apply", help="Write the differing parameters (PARAM_SET, verified).")]
+        = False,
+        config: ConfigOpt = None,
+        set_: SetOpt = None,
+        as_json: JsonOpt = False,
+    ) -> None:
+        """ArduPilot parameters for GPS-free flight on external navigation: print, or --apply them."""
+        from skyscout.autopilot.mavlink_setup import run_autopilot_setup
+
+        settings = _with_connect(_settings(config, set_, None), connect)
+        result = run_autopilot_setup(settings.hardware.mavlink, apply=apply)
+        if as_json:
+            _emit(result, True)
+            return
+        typer.echo(f"{'parameter':<16} {'wanted':>8} {'current':>8}  change  reboot  why")
+        for r in result["parameters"]:
+            cur = "?" if r["current"] is None else f"{r['current']:g}"
+            typer.echo(f"{r['name']:<16} {r['value']:>8g} {cur:>8}  {'yes' if r['change'] else '-':<6}  "
+                       f"{'yes' if r['reboot'] else '-':<6}  {r['reason']}")
+        typer.echo(f"applied: {result['applied']}  changed: {', '.join(result['changed']) or '-'}"
+                   f"  reboot required: {result['reboot_required']}")
+        typer.echo(f"PX4: {result['px4']}")
+
+    @app.command("replay")
+    def replay(
+        bag: Annotated[Path, typer.Argument(help="A ROS 2 bag folder, a ROS 1 .bag file, or a run folder with bag/.")],
+        topics: TopicsOpt = None,
+        max_time: Annotated[Optional[float], typer.Option("--max-time", help="Stop after this many bag seconds.")]
+        = None,
+        config: ConfigOpt = None,
+        set_: SetOpt = None,
+        as_json: JsonOpt = False,
+    ) -> None:
+        """Run the estimation stack (NavStack) on a recorded bag; writes a run folder like a flight's."""
+        from skyscout.tools.replay import parse_topic_overrides, run_replay
+
+        settings = _settings(config, set_, None)
+        _emit(run_replay(bag, settings, parse_topic_overrides(topics, settings), max_time_s=max_time), as_json)
+
+    @app.command("fly")
+    def fly(
+        connect: ConnectOpt = None,
+        source: Annotated[str, typer.Option("--source", help="'realsense' (live, or realsense:FILE.bag) or "
+                                                             "'replay:BAG'.")] = "realsense",
+        mission: Annotated[str, typer.Option("--mission", help="'explore' (§5.2.2) or 'hover'.")] = "hover",
+        config: ConfigOpt = None,
+        set_: SetOpt = None,
+        as_json: JsonOpt = False,
+    ) -> None:
+        """Fly a real vehicle over MAVLink: NavStack on live/replayed sensors -> external navigation + mission."""
+        from skyscout.errors import InputError
+        from skyscout.tools.fly_live import run_fly_live
+
+        if mission not in ("explore", "hover"):
+            raise InputError(f"--mission must be 'explore' or 'hover', not '{mission}'")
+        settings = _with_connect(_settings(config, set_, None), connect)
+        result = run_fly_live(settings, source, mission)
+        _emit(result, as_json)
+        if not result.get("landed", False):
+            raise typer.Exit(1)
