@@ -16,6 +16,7 @@ from skyscout.geometry import R_BODY_OPTICAL, make_T
 from skyscout.planning.route import grid_route
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.slam.mapping import CellState, OccupancyGrid2D
+from skyscout.report.rerun_log import RERUN_AVAILABLE
 
 SMALL_ROOM = {  # 5 x 4 m, one crate: a mission that finishes in about a minute of flight
     "name": "small-room",
@@ -38,8 +39,9 @@ def skyscout(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 def test_groundtruth_mission_explores_a_small_room_and_lands_home(tmp_path: Path) -> None:
     scene = tmp_path / "small.yaml"
     scene.write_text(yaml.safe_dump(SMALL_ROOM))
+    rrd = tmp_path / "flight.rrd"
     r = skyscout("explore", "--scene", str(scene), "--estimator", "groundtruth", "--max-time", "150", "--json",
-                 "--set", f"run.runs_dir={tmp_path}", cwd=tmp_path)
+                 "--set", f"run.runs_dir={tmp_path}", "--rerun", str(rrd), cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     m = json.loads(r.stdout)
     assert not m["crashed"]
@@ -52,6 +54,13 @@ def test_groundtruth_mission_explores_a_small_room_and_lands_home(tmp_path: Path
         assert key in on_disk, key
     html = (run / "report.html").read_text()
     assert "data:image/png;base64" in html
+    if RERUN_AVAILABLE:  # the recording holds every stream a user scrubs through
+        data = rrd.read_bytes()
+        for entity in ("world/camera/image/rgb", "world/camera/image/depth", "world/map", "world/path/true",
+                       "world/path/estimate", "world/frontiers/goals", "world/frontiers/cells"):
+            assert entity.encode() in data, entity
+        flown = len((run / "waypoints.csv").read_text().splitlines()) > 1  # VFF steps (none if the spin saw it all)
+        assert (b"world/vff/force" in data) == flown
     # the vehicle landed within the home tolerance of the take-off point (true pose)
     last = np.loadtxt(run / "trajectory.csv", delimiter=",", skiprows=1, usecols=(1, 2, 3))[-1]
     assert np.hypot(last[0] - 1.2, last[1] - 2.0) < 0.5 and last[2] < 0.3

@@ -74,6 +74,9 @@ class NavStack:
         self.stop = ReactiveStop(settings.planning.stop)
         self.timings: list[tuple[float, str, float]] = []  # (t, block, ms)
         self.last_height = None
+        self.last_frontiers: FrontierResult | None = None  # the last WFD result (for logging)
+        self.last_vff: VffStep | None = None  # the last planner step (for logging)
+        self.last_vision: PoseEstimate | None = None  # the last SLAM pose sent to the fusion
         self._t = 0.0
         self._last_insert: tuple[float, np.ndarray] | None = None
         self.grid: OccupancyGrid2D | None = None
@@ -147,6 +150,7 @@ class NavStack:
                 # a loop-closure correction that moves the pose is a reset for the fusion (MAVLink semantics)
                 vision = PoseEstimate(frame.t, step.pose @ self._T_camera_body, o.quality,
                                       o.reset_counter + self.pose_jumps)
+                self.last_vision = vision
                 with self._timed("fusion"):
                     self.fusion.update_pose(vision)  # §4.3 eq. 11: position + Euler angles (eqs. 6-8)
                 if self.height is not None:
@@ -210,7 +214,8 @@ class NavStack:
             return None
         with self._timed("frontiers"):
             try:
-                return self.frontiers.update(self.grid, position_m[:2])  # §4.4 WFD
+                self.last_frontiers = self.frontiers.update(self.grid, position_m[:2])  # §4.4 WFD
+                return self.last_frontiers
             except InputError as exc:  # no known free cell under the vehicle yet: look again later
                 log.debug("no frontier detection: %s", exc)
                 return None
@@ -221,7 +226,8 @@ class NavStack:
 
     def plan(self, position_m: np.ndarray, goal_m: np.ndarray) -> VffStep:
         with self._timed("vff"):
-            return self.vff.step(position_m, goal_m)  # §4.5 eqs. 12-15
+            self.last_vff = self.vff.step(position_m, goal_m)  # §4.5 eqs. 12-15
+            return self.last_vff
 
     def finish(self) -> OccupancyMap3D:
         """The final map (re-assembled from the optimised poses in full mode)."""

@@ -153,7 +153,8 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
                 traj.append([flight.t, *gt.T_world_body[:3, 3], _yaw(gt.T_world_body), *est,
                              *matrix_to_euler(gt.T_world_body[:3, :3])[:2],
                              *(stack.fusion.predict(max(flight.t, stack.fusion.t)).euler_rad[:2]
-                               if estimator == "full" and stack.fusion.initialised else (math.nan, math.nan))])
+                               if estimator == "full" and stack.fusion.initialised else (math.nan, math.nan)),
+                             *_slam_xyz_yaw(stack)])
                 h = stack.last_height
                 if h is not None and abs(h.t - flight.t) < 0.1 and mission.phase in (Phase.EXPLORE, Phase.RETURN):
                     height_err.append(h.height_m - gt.T_world_body[2, 3])
@@ -163,6 +164,8 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
                     aligned = align_grid(stack.grid, gt_slice).data
                     inside = gt_slice.inside
                     coverage = float((aligned[inside] != -1).sum()) / max(int(inside.sum()), 1)
+                if rr is not None and k % (record_every * 10) == 0:
+                    _log_rerun(rr, flight.t, stack, mission, traj, map_too=k % (record_every * 20) == 0)
                 progress.update(flight.t, mission.phase.value, coverage)
     finally:
         progress.close()
@@ -189,6 +192,34 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     return metrics
 
 
+def _slam_xyz_yaw(stack: NavStack) -> list[float]:
+    """The last SLAM body pose given to the fusion (x, y, z, yaw), NaN before the first."""
+    v = stack.last_vision
+    if v is None:
+        return [math.nan] * 4
+    return [*v.T_world_body[:3, 3], _yaw(v.T_world_body)]
+
+
+def _log_rerun(rr: Any, t: float, stack: NavStack, mission: Mission, traj: list[list[float]], *,
+               map_too: bool) -> None:
+    """Once a second: the paths so far, chosen goals, frontier cells and the VFF force; every 2 s the 3-D map."""
+    a = np.asarray(traj, dtype=np.float64)
+    rr.log_paths(t, a[:, 1:4], a[:, 5:8])
+    goals = np.array([g["goal_xy"] for g in mission.counters.goals], dtype=np.float64).reshape(-1, 2)
+    cells = None
+    fr, grid = stack.last_frontiers, stack.grid
+    if fr is not None and grid is not None and fr.frontiers:
+        rc = np.concatenate([f.cells for f in fr.frontiers])
+        xs, ys = grid.cell_centres()
+        cells = np.column_stack([xs[rc[:, 1]], ys[rc[:, 0]]])
+    rr.log_frontiers(t, goals, cells)
+    step = stack.last_vff
+    if step is not None and len(a) and np.all(np.isfinite(a[-1, 5:8])):
+        rr.log_force(t, a[-1, 5:8], step.force)
+    if map_too:
+        rr.log_map(t, stack.map3d.occupied_centres())
+
+
 def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool, flight: SimFlight,
              mission: Mission, stack: NavStack, final_map: Any, traj: list[list[float]], height_err: list[float],
              wall_s: float, cpu_s: float) -> dict[str, Any]:
@@ -206,7 +237,7 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
         truth = observable_surface_voxels(scene, max(m.z_min_m, z - 0.5), z + 0.5, m.resolution_m)
         comp = completeness(final_map, truth, m.resolution_m)
         sim = {"similarity": cmp.similarity.metres, "complete": comp.complete(0.95), "completeness": comp.ratio}
-    T = np.array(traj).reshape(-1, 13)
+    T = np.array(traj).reshape(-1, 17)
     flying = (T[:, 3] > 0.3) & np.isfinite(T[:, 5])
     rmse_cm = {"x": None, "y": None, "z": None}
     rmse_deg = {"roll": None, "pitch": None, "yaw": None}
@@ -269,10 +300,11 @@ def _write_files(run: RunFolder, stack: NavStack, mission: Mission, final_map: A
     p = run.path
     with open(p / "trajectory.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["t", "x_true", "y_true", "z_true", "yaw_true", "x_est", "y_est", "z_est", "yaw_est"])
+        w.writerow(["t", "x_true", "y_true", "z_true", "yaw_true", "x_est", "y_est", "z_est", "yaw_est",
+                    "x_slam", "y_slam", "z_slam", "yaw_slam"])  # est = the fused pose sent to the autopilot
         for r in traj:
             w.writerow([f"{r[0]:.3f}"] + [f"{v:.4f}" for v in r[1:5]]
-                       + ["" if not math.isfinite(v) else f"{v:.4f}" for v in r[5:9]])
+                       + ["" if not math.isfinite(v) else f"{v:.4f}" for v in (*r[5:9], *r[13:17])])
     with open(p / "goals.jsonl", "w") as fh:
         for g in mission.counters.goals:
             fh.write(json.dumps(g) + "\n")
