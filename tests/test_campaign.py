@@ -69,39 +69,47 @@ def local_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
     return folder / "out", summary
 
 
+def _ids(folder: Path) -> tuple[str, str]:
+    """The experiment ids of the tiny spec's height test and explore (they carry a hash of the overrides)."""
+    spec = load_spec(tiny_spec(folder))
+    return spec.experiments[0].ident, spec.experiments[1].ident
+
+
 def test_local_pool_runs_every_run_and_writes_results_and_report(local_run: tuple[Path, dict[str, Any]]) -> None:
     out, summary = local_run
+    H, E = _ids(out.parent)
+    assert H.startswith("height-test5-") and E.startswith("explore-small-groundtruth-1.5s-")
     assert summary["runs"] == {"total": 6, "ran": 6, "skipped": 0, "ok": 4, "failed": 2}
     results = {r["run_id"]: r for r in ResultStore(out).all()}
     ok = {k for k, r in results.items() if r["status"] == "ok"}
-    assert ok == {"height-test5-6cfbad--seed0001", "height-test5-6cfbad--seed0002",
-                  "explore-small-groundtruth-2s-0deb82--seed0000", "explore-small-groundtruth-2s-0deb82--seed0001"}
+    assert ok == {f"{H}--seed0001", f"{H}--seed0002", f"{E}--seed0000", f"{E}--seed0001"}
     for k in ok:
         m = results[k]["metrics"]
         assert m["seed"] == results[k]["seed"] and not m["crashed"]
-    h = results["height-test5-6cfbad--seed0001"]["metrics"]
+    h = results[f"{H}--seed0001"]["metrics"]
     assert 0 < h["error_cm_mean"] < 5 and h["samples"] > 100
-    assert (out / "runs" / "height-test5-6cfbad--seed0001" / "trace.csv").is_file()
-    e = results["explore-small-groundtruth-2s-0deb82--seed0000"]["metrics"]
+    assert (out / "runs" / f"{H}--seed0001" / "trace.csv").is_file()
+    e = results[f"{E}--seed0000"]["metrics"]
     assert 0 < e["completeness"] < 1 and (Path(e["run_dir"]) / "metrics.json").is_file()
     t2 = summary["tables"]["table2"][0]
     assert t2["test"] == 5 and t2["ok"] == 2 and t2["dissertation"]["error_cm"] == 7.4
     assert t2["error_cm"]["n"] == 2 and t2["error_cm"]["mean"] == pytest.approx(
-        (results["height-test5-6cfbad--seed0001"]["metrics"]["error_cm_mean"]
-         + results["height-test5-6cfbad--seed0002"]["metrics"]["error_cm_mean"]) / 2)
+        (results[f"{H}--seed0001"]["metrics"]["error_cm_mean"]
+         + results[f"{H}--seed0002"]["metrics"]["error_cm_mean"]) / 2)
     t3 = {r["experiment"]: r for r in summary["tables"]["table3"]}
-    assert t3["explore-small-groundtruth-2s-0deb82"]["ok"] == 2 and t3["raises"]["failed"] == 1
+    assert t3[E]["ok"] == 2 and t3["raises"]["failed"] == 1
     md, page = (out / "report.md").read_text(), (out / "report.html").read_text()
     for text in (md, page):
         assert "Table 2" in text and "Table 3" in text and "Failed runs" in text and "raises--seed0007" in text
     assert "data:image/png;base64" in page
-    assert (out / "figures" / "height-height-test5-6cfbad.png").is_file()
-    assert (out / "figures" / "map-explore-small-groundtruth-2s-0deb82-best.png").is_file()
+    assert (out / "figures" / f"height-{H}.png").is_file()
+    assert (out / "figures" / f"map-{E}-best.png").is_file()
 
 
 def test_a_run_that_raises_or_times_out_is_failed_with_its_error_and_the_rest_finish(
         local_run: tuple[Path, dict[str, Any]]) -> None:
     out, _ = local_run
+    H, _ = _ids(out.parent)
     store = ResultStore(out)
     raised = store.load("raises--seed0007")
     assert raised["status"] == "failed" and "SceneError" in raised["error"] and "cannot take off" in raised["error"]
@@ -109,7 +117,7 @@ def test_a_run_that_raises_or_times_out_is_failed_with_its_error_and_the_rest_fi
     timed = store.load("times-out--seed0003")
     assert timed["status"] == "failed" and timed["error"].startswith("timeout")
     assert 0.9 < timed["wall_s"] < 8.0  # stopped at its limit, not after the whole flight
-    assert store.load("height-test5-6cfbad--seed0002")["status"] == "ok"
+    assert store.load(f"{H}--seed0002")["status"] == "ok"
 
 
 def test_dask_local_cluster_gives_the_same_results_for_the_same_seeds(
@@ -130,7 +138,8 @@ def test_dask_local_cluster_gives_the_same_results_for_the_same_seeds(
             continue
         assert dask[run_id] == local[run_id], run_id
     # a different seed changes the flight: the comparison above can fail
-    assert local["height-test5-6cfbad--seed0001"] != local["height-test5-6cfbad--seed0002"]
+    H, _ = _ids(tmp_path)
+    assert local[f"{H}--seed0001"] != local[f"{H}--seed0002"]
 
 
 def test_killed_campaign_resumes_and_runs_only_the_missing_runs(tmp_path: Path) -> None:

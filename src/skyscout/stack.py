@@ -16,7 +16,7 @@ import logging
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -85,15 +85,26 @@ class NavStack:
         self._next_rebuild_t = -np.inf
         self.pose_jumps = 0  # loop-closure corrections larger than mission.correction_m / correction_deg
         self._T_map_odom_seen = np.eye(4)
+        self.fusion_resets = 0  # corrections larger than fusion.reset_on_correction_m / _deg
+        self._T_map_odom_fused = np.eye(4)
 
     def _on_correction(self) -> None:
-        """After a pose-graph optimisation: count a pose jump and schedule a grid rebuild if it matters."""
-        c = self.settings.mission
-        D = invert_T(self._T_map_odom_seen) @ self.slam.T_map_odom
-        moved = float(np.linalg.norm(D[:3, 3])) > c.correction_m or rotation_deg(D[:3, :3]) > c.correction_deg
-        if moved:
+        """After a pose-graph optimisation: a pose jump for the fusion (MAVLink reset semantics) when the
+        correction moved the pose beyond a centimetre (a smaller one is absorbed as an observation); a grid
+        rebuild when it moved the map beyond mission.correction_m / correction_deg."""
+        T = self.slam.T_map_odom
+
+        def moved(ref: np.ndarray, m: float, deg: float) -> bool:
+            D = invert_T(ref) @ T
+            return float(np.linalg.norm(D[:3, 3])) > m or rotation_deg(D[:3, :3]) > deg
+
+        f, c = self.settings.fusion, self.settings.mission
+        if moved(self._T_map_odom_fused, f.reset_on_correction_m, f.reset_on_correction_deg):
+            self.fusion_resets += 1
+            self._T_map_odom_fused = T.copy()
+        if moved(self._T_map_odom_seen, c.correction_m, c.correction_deg):
             self.pose_jumps += 1
-            self._T_map_odom_seen = self.slam.T_map_odom.copy()
+            self._T_map_odom_seen = T.copy()
             self._grid_stale = True
 
     @contextmanager
@@ -149,13 +160,13 @@ class NavStack:
                 o = step.odometry
                 # a loop-closure correction that moves the pose is a reset for the fusion (MAVLink semantics)
                 vision = PoseEstimate(frame.t, step.pose @ self._T_camera_body, o.quality,
-                                      o.reset_counter + self.pose_jumps)
+                                      o.reset_counter + self.fusion_resets)
                 self.last_vision = vision
                 with self._timed("fusion"):
                     self.fusion.update_pose(vision)  # §4.3 eq. 11: position + Euler angles (eqs. 6-8)
-                if self.height is not None:
+                if self.height is not None:  # its floor plane restarts only on odometry resets and large jumps
                     with self._timed("height"):
-                        self.height.update_odometry(vision)
+                        self.height.update_odometry(replace(vision, reset_counter=o.reset_counter + self.pose_jumps))
         elif T_world_body_true is not None:
             with self._timed("mapping"):
                 self._insert_true(frame, T_world_body_true @ self.T_body_camera)

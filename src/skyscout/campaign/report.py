@@ -34,6 +34,7 @@ from skyscout.runs import atomic_write
 log = logging.getLogger(__name__)
 
 NA = "n/a"
+_MPL = tuple(int(p) for p in __import__("matplotlib").__version__.split(".")[:2] if p.isdigit())
 
 
 def _stat(values: list[Any]) -> dict[str, Any]:
@@ -278,7 +279,8 @@ def _blocks_figure(fig_dir: Path, spec: CampaignSpec, results: list[dict[str, An
         return None
     names = sorted(series, key=lambda n: statistics.median(series[n]))
     fig, ax = plt.subplots(figsize=(8, 0.45 * len(names) + 1.5), dpi=100)
-    ax.boxplot([series[n] for n in names], vert=False)
+    horizontal = {"orientation": "horizontal"} if _MPL >= (3, 10) else {"vert": False}
+    ax.boxplot([series[n] for n in names], **horizontal)
     ax.set_yticks(range(1, len(names) + 1), names)
     ax.set_xscale("log")
     ax.set_xlabel("per-run median compute time [ms] (log)")

@@ -48,6 +48,10 @@ class FusionConfig(_Block):
     # this many rejections of one kind in a row (no accepted one between): the source is believed and the
     # observed components are re-initialised to it (a loop-closure jump the odometry did not flag)
     gate_recover_count: int = Field(15, ge=1)
+    # a pose-graph correction that moves the SLAM pose more than this is sent as an odometry reset (the
+    # filter jumps to it, velocity kept) instead of an observation the gate would reject for half a second
+    reset_on_correction_m: float = Field(0.01, gt=0.0)
+    reset_on_correction_deg: float = Field(0.5, gt=0.0)
     # --- initial state (first PoseEstimate, or ``initialise`` without covariances) ---
     initial_velocity_std_m_s: float = Field(0.5, gt=0.0)
     initial_accel_std_m_s2: float = Field(2.0, gt=0.0)

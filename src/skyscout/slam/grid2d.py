@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
+import numba
 import numpy as np
 
 from skyscout.errors import InputError
@@ -22,6 +23,36 @@ from skyscout.slam.mapping import CellState, OccupancyGrid2D, transform_points
 
 def _logodds(p: float) -> float:
     return math.log(p / (1.0 - p))
+
+
+@numba.njit(cache=True, nogil=True)
+def _trace_free(ox: float, oy: float, px: np.ndarray, py: np.ndarray, res: float, c0: int, r0: int, w: int,
+                mark: np.ndarray, stamp: int, out: np.ndarray) -> int:
+    """Cells crossed by the 2-D rays (ox, oy) -> (px[i], py[i]), sampled every half cell, the end excluded.
+
+    Writes the distinct flat indices (row * w + col, local) into ``out`` and returns their count; ``mark``
+    (flat int32) holds ``stamp`` for cells already written this call, so no cell is listed twice.
+    """
+    half = 0.5 * res
+    n = 0
+    for i in range(px.size):
+        dx, dy = px[i] - ox, py[i] - oy
+        length = math.sqrt(dx * dx + dy * dy)
+        inv = 1.0 / max(length, 1e-9)
+        k = 0
+        while True:
+            frac = k * half * inv
+            if frac >= 1.0:
+                break
+            col = int(math.floor((ox + frac * dx) / res)) - c0
+            row = int(math.floor((oy + frac * dy) / res)) - r0
+            f = row * w + col
+            if mark[f] != stamp:
+                mark[f] = stamp
+                out[n] = f
+                n += 1
+            k += 1
+    return n
 
 
 class ProjectedGrid:
@@ -37,6 +68,8 @@ class ProjectedGrid:
         self._L = np.zeros((0, 0), np.float32)
         self._origin = np.zeros(2, np.int64)  # cell index (col, row) of L[0, 0] on the global lattice
         self._known = np.zeros((0, 0), bool)
+        self._mark = np.zeros(0, np.int32)  # _trace_free's per-call stamps, one per cell
+        self._stamp = 0
         self.nodes = 0
 
     def clear(self) -> None:
@@ -82,17 +115,17 @@ class ProjectedGrid:
         end = np.floor(pts[:, :2] / res).astype(np.int64)  # global (col, row) of each end point
         start = np.floor(o / res).astype(np.int64)
         self._ensure(np.minimum(end.min(axis=0), start), np.maximum(end.max(axis=0), start))
-        # free: samples every half cell along each 2-D ray, the end cell excluded
-        d = pts[:, :2] - o
-        length = np.linalg.norm(d, axis=1)
-        n_s = int(np.ceil(length.max() / (0.5 * res))) + 1
-        s = np.arange(n_s) * (0.5 * res)
-        frac = s[None, :] / np.maximum(length[:, None], 1e-9)
-        valid = frac < 1.0
-        samples = o[None, None, :] + frac[..., None] * d[:, None, :]
-        cells = np.floor(samples[valid] / res).astype(np.int64)
+        # free: samples every half cell along each 2-D ray, the end cell excluded (a compiled loop: the
+        # vectorised form allocates N x (longest ray / half a cell) samples, ~100 ms per node)
         h, w = self._L.shape
-        flat_free = np.unique((cells[:, 1] - self._origin[1]) * w + (cells[:, 0] - self._origin[0]))
+        if self._mark.size != h * w:
+            self._mark = np.zeros(h * w, np.int32)
+            self._stamp = 0
+        self._stamp += 1
+        out = np.empty(h * w, np.int64)
+        n = _trace_free(float(o[0]), float(o[1]), np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]),
+                        res, int(self._origin[0]), int(self._origin[1]), w, self._mark, self._stamp, out)
+        flat_free = np.sort(out[:n])
         in_band = pts[:, 2] >= c.z_min_m
         flat_end = (end[:, 1] - self._origin[1]) * w + (end[:, 0] - self._origin[0])
         flat_hit = np.unique(flat_end[in_band])

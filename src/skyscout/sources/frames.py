@@ -133,6 +133,13 @@ class SimFrames:
         return {"kind": "sim", "scene": self.scene.name, "seed": self.settings.run.seed, "crashed": self.crashed}
 
 
+def _realsense(spec: str, settings: Settings, max_frames: int | None) -> FrameSource:
+    """``realsense`` (live) or ``realsense:FILE.bag`` (its recording) through pyrealsense2."""
+    from skyscout.sources.realsense import RealsenseFrames
+
+    return RealsenseFrames(spec, settings, max_frames)
+
+
 def _is_bag(p: Path) -> bool:
     return (p.is_dir() and ((p / "metadata.yaml").is_file() or any(p.glob("*.mcap")))) or p.suffix == ".bag"
 
@@ -141,6 +148,8 @@ def _is_bag(p: Path) -> bool:
 REGISTRY: dict[str, tuple[Callable[[str], bool], Callable[..., FrameSource]]] = {
     "sim": (lambda s: s.startswith(SIM_PREFIX), lambda s, st, n, tmax, wps=None: SimFrames(s[len(SIM_PREFIX):], st,
                                                                                          wps, tmax)),
+    # before "bag": realsense:FILE.bag is the camera's own recording, not a ROS bag of skyscout topics
+    "realsense": (lambda s: s == "realsense" or s.startswith("realsense:"), lambda s, st, n, tmax: _realsense(s, st, n)),
     "tum": (lambda s: (Path(s) / "rgb.txt").is_file(), lambda s, st, n, tmax: TumFrames(Path(s), st, n)),
     "bag": (lambda s: _is_bag(Path(s)), lambda s, st, n, tmax: BagFrames(Path(s), st, n)),
     "run": (lambda s: _is_bag(Path(s) / "bag"), lambda s, st, n, tmax: BagFrames(Path(s) / "bag", st, n)),
@@ -150,7 +159,7 @@ REGISTRY: dict[str, tuple[Callable[[str], bool], Callable[..., FrameSource]]] = 
 def open_frames(path: str, settings: Settings, max_frames: int | None = None, max_time_s: float = 600.0,
                 waypoints_m: np.ndarray | None = None) -> FrameSource:
     """The source for ``path``: ``sim:<scene>`` (flying ``waypoints_m`` (N, 3), default the scene's survey),
-    a TUM folder, a bag, or a run folder with ``bag/``."""
+    ``realsense[:FILE.bag]``, a TUM folder, a bag, or a run folder with ``bag/``."""
     for name, (matches, make) in REGISTRY.items():
         if matches(path):
             log.debug("%s: %s source", path, name)

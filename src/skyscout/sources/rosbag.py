@@ -1,6 +1,8 @@
-"""ROS 2 bags (MCAP storage) of skyscout streams: record for Foxglove, read back for replay.
+"""ROS 2 bags (MCAP storage) of skyscout streams: record for Foxglove, read back for replay; ROS 1 bags read.
 
-Uses ``rosbags`` (no ROS installation needed) with the ROS 2 Humble type store.
+Uses ``rosbags`` (no ROS installation needed) with the ROS 2 Humble type store; a ``.bag`` file is read as a
+ROS 1 bag with the ROS 1 Noetic type store (same topics and conversions; CameraInfo's ``K``/``D`` are ROS 1's
+spelling of ``k``/``d``).
 
 ================  ======================================  ==============================
 skyscout          ROS 2 message                           default topic (``BagTopics``)
@@ -50,6 +52,8 @@ from typing import Annotated, Any, Final, Self
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from rosbags.interfaces import Connection
+from rosbags.rosbag1 import Reader as Ros1Reader
+from rosbags.rosbag1 import ReaderError as Ros1ReaderError
 from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 
@@ -68,6 +72,7 @@ from skyscout.messages import (
 logger = logging.getLogger(__name__)
 
 TYPESTORE: Final = get_typestore(Stores.ROS2_HUMBLE)
+TYPESTORE_ROS1: Final = get_typestore(Stores.ROS1_NOETIC)
 RosMessage = Any
 """An instance of one of ``TYPESTORE``'s generated message classes (they have no static types)."""
 
@@ -333,9 +338,14 @@ def depth_from_ros(msg: RosMessage) -> np.ndarray:
     raise ValueError(f"unsupported depth encoding {msg.encoding!r} (expected 32FC1 or 16UC1)")
 
 
+def _field(msg: RosMessage, name: str) -> Any:
+    """A CameraInfo matrix field by its ROS 2 name (``k``), or its ROS 1 name (``K``)."""
+    return getattr(msg, name) if hasattr(msg, name) else getattr(msg, name.upper())
+
+
 def intrinsics_from_ros(msg: RosMessage) -> CameraIntrinsics:
     """``sensor_msgs/msg/CameraInfo`` -> ``CameraIntrinsics`` from K (distortion is not modelled)."""
-    k = np.asarray(msg.k, dtype=np.float64)
+    k = np.asarray(_field(msg, "k"), dtype=np.float64)
     if k.shape != (9,) or k[0] <= 0 or k[4] <= 0:
         raise ValueError(f"camera_info has no usable calibration: K = {k.tolist()}")
     return CameraIntrinsics(
@@ -490,17 +500,23 @@ def _reason(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
+def is_ros1_bag(path: Path) -> bool:
+    """A ROS 1 bag is one ``.bag`` file; a ROS 2 bag is a directory (metadata.yaml) or an ``.mcap`` file."""
+    return Path(path).is_file() and Path(path).suffix == ".bag"
+
+
 @contextmanager
-def _opened(path: Path) -> Iterator[Reader]:
-    """An open rosbags ``Reader``, with every way of not being a bag turned into ``InputError``."""
+def _opened(path: Path) -> Iterator[Reader | Ros1Reader]:
+    """An open rosbags ``Reader`` (ROS 2, or ROS 1 for a ``.bag`` file), with every way of not being a bag
+    turned into ``InputError``."""
     if not path.exists():
         raise InputError(f"no such bag: {path}")
     if path.is_dir() and not (path / "metadata.yaml").is_file():
         raise InputError(f"not a ROS 2 bag directory (no metadata.yaml): {path}")
     try:
-        reader = Reader(path)
+        reader = Ros1Reader(path) if is_ros1_bag(path) else Reader(path)
         reader.open()
-    except (ReaderError, OSError, ValueError, KeyError, TypeError) as exc:
+    except (ReaderError, Ros1ReaderError, OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"cannot read bag {path}: {_reason(exc)}") from exc
     try:
         yield reader
@@ -569,7 +585,7 @@ _CONVERT: Final = {
 
 
 class BagReader:
-    """Replay a ROS 2 bag as skyscout messages, in log-time order.
+    """Replay a ROS 2 (or ROS 1 ``.bag``) bag as skyscout messages, in log-time order.
 
     ``RgbdFrame`` s are reassembled from colour + depth + camera_info with the same header stamp and
     yielded when their last part arrives. Counts of the latest iteration are in ``stats``:
@@ -592,6 +608,7 @@ class BagReader:
         self.topics = topics
         self.stats: dict[str, int] = dict.fromkeys(self.STAT_KEYS, 0)
         self._warned_distortion = False
+        self._ros1 = is_ros1_bag(self.path)
         with _opened(self.path):
             pass  # fail here, with a clear message, rather than on the first next()
 
@@ -658,7 +675,10 @@ class BagReader:
     def _convert(self, connection: Connection, kind: str, raw: bytes) -> tuple[RosMessage, Any] | None:
         """(ROS message, its conversion), or None (counted) if it is corrupt or an invalid reading."""
         try:
-            ros_msg = TYPESTORE.deserialize_cdr(raw, connection.msgtype)
+            if self._ros1:
+                ros_msg = TYPESTORE_ROS1.deserialize_ros1(raw, connection.msgtype)
+            else:
+                ros_msg = TYPESTORE.deserialize_cdr(raw, connection.msgtype)
             item = _CONVERT[kind](ros_msg)
         except InvalidReadingError:
             self.stats["skipped_invalid"] += 1
@@ -668,7 +688,7 @@ class BagReader:
             log = logger.warning if self.stats["skipped_corrupt"] == 1 else logger.debug
             log("%s: skipping a corrupt %s message: %s", self.path, connection.topic, _reason(exc))
             return None
-        if kind == "intrinsics" and not self._warned_distortion and np.any(ros_msg.d):
+        if kind == "intrinsics" and not self._warned_distortion and np.any(_field(ros_msg, "d")):
             logger.warning("%s: camera_info has non-zero distortion; skyscout ignores it", self.path)
             self._warned_distortion = True
         return ros_msg, item
@@ -704,5 +724,5 @@ class BagReader:
 
 
 def read_bag(path: Path, topics: BagTopics = BagTopics()) -> Iterator[Message]:
-    """The skyscout messages of a ROS 2 bag (see ``BagReader``); ``InputError`` if it is no bag."""
+    """The skyscout messages of a ROS 2 or ROS 1 bag (see ``BagReader``); ``InputError`` if it is no bag."""
     return iter(BagReader(path, topics))

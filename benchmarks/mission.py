@@ -1,0 +1,128 @@
+"""The exploration mission (§5.2.2) over several seeds: Tables 3-4 figures, stall frequency, per-block time.
+
+Run: .venv/bin/python benchmarks/mission.py [--scene room] [--runs 3] [--seed 0] [--estimator full]
+     [--no-height] [--max-time 420] [--set key=value ...] [--json-out FILE]
+
+Each run is one ``skyscout explore`` (a subprocess, so runs do not share memory or JIT state); its
+``metrics.json`` is read back. Printed: one row per run (exploration time, completeness, crash, fused-pose
+RMSE, VFF stalls and escapes, reactive stops, wall / flight time), then the medians of the per-block compute
+times beside the dissertation's figures (VFF 30 ms, fusion 2 ms) and our targets (VFF <= 1 ms, fusion <=
+0.2 ms, WFD <= 5 ms). The machine is shared: the load average is printed before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+log = logging.getLogger("bench")
+
+DISSERTATION = {  # §5.2.2, Tables 3-4 (room / L-shape)
+    "room": {"exploration_time_s": 164.8, "complete_runs": "20/30", "rmse_cm": "16.8 / 9.1 / 4.6", "yaw_deg": 2.77},
+    "lshape": {"exploration_time_s": 889.2, "complete_runs": "28/30", "rmse_cm": "-", "yaw_deg": None},
+}
+TARGET = {"room": 120.0, "lshape": 600.0}
+
+
+def run_once(scene: str, seed: int, estimator: str, no_height: bool, max_time: float, overrides: list[str],
+             runs_dir: Path) -> dict:
+    """One mission as a subprocess; its metrics (``crashed`` etc.) or ``{"error": ...}``."""
+    cmd = [sys.executable, "-m", "skyscout.cli", "explore", "--scene", scene, "--seed", str(seed), "--estimator",
+           estimator, "--max-time", str(max_time), "--json", "--set", f"run.runs_dir={runs_dir}"]
+    if no_height:
+        cmd.append("--no-height")
+    for o in overrides:
+        cmd += ["--set", o]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode not in (0, 1) or not r.stdout.strip():
+        return {"seed": seed, "error": r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}"}
+    return json.loads(r.stdout)
+
+
+def _fmt(v, nd: int = 1) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", default="room")
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0, help="first seed; runs use seed, seed+1, ...")
+    ap.add_argument("--estimator", default="full", choices=["full", "groundtruth"])
+    ap.add_argument("--no-height", action="store_true")
+    ap.add_argument("--max-time", type=float, default=420.0)
+    ap.add_argument("--set", action="append", default=[], dest="overrides")
+    ap.add_argument("--json-out", type=Path)
+    a = ap.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stdout)
+    load0 = os.getloadavg()
+    results = []
+    with tempfile.TemporaryDirectory(prefix="skyscout-bench-") as tmp:
+        for k in range(a.runs):
+            m = run_once(a.scene, a.seed + k, a.estimator, a.no_height, a.max_time, a.overrides, Path(tmp))
+            results.append(m)
+            log.info("run %d/%d seed %d: %s", k + 1, a.runs, a.seed + k,
+                     m.get("error") or f"explored in {_fmt(m.get('exploration_time_s'))} s, "
+                                       f"completeness {100 * m['completeness']:.1f} %, crashed {m['crashed']}")
+    load1 = os.getloadavg()
+    ok = [m for m in results if "error" not in m]
+    log.info("")
+    log.info("%s, estimator %s%s, %d runs, load %.1f -> %.1f", a.scene, a.estimator,
+             " (no height block)" if a.no_height else "", a.runs, load0[0], load1[0])
+    log.info("| seed | explored s | complete % | crashed | rmse x/y/z cm | yaw deg | stalls/escapes | stops | wall/flight |")
+    log.info("|---|---|---|---|---|---|---|---|---|")
+    for m in ok:
+        r, d = m["rmse_cm"], m["rmse_deg"]
+        log.info("| %d | %s | %.1f | %s | %s / %s / %s | %s | %d / %d | %d | %.0f / %.0f s |", m["seed"],
+                 _fmt(m["exploration_time_s"]), 100 * m["completeness"], m["crashed"], _fmt(r["x"]), _fmt(r["y"]),
+                 _fmt(r["z"]), _fmt(d["yaw"], 2), m["stalls"], m["escapes"], m["reactive_stops"], m["wall_time_s"],
+                 m["flight_time_s"])
+    for m in results:
+        if "error" in m:
+            log.info("| %d | failed: %s |", m["seed"], m["error"])
+    if ok:
+        times = [m["exploration_time_s"] for m in ok if m["exploration_time_s"] is not None]
+        complete = sum(1 for m in ok if m["completeness"] >= 0.95 and not m["crashed"])
+        ref = DISSERTATION.get(a.scene, {})
+        log.info("")
+        log.info("| figure | ours | dissertation | target |")
+        log.info("|---|---|---|---|")
+        log.info("| exploration time (median) | %s s | %s s | <= %s s |", _fmt(statistics.median(times)) if times else "-",
+                 ref.get("exploration_time_s", "-"), TARGET.get(a.scene, "-"))
+        log.info("| complete (>= 95 %%) and no crash | %d/%d | %s | all |", complete, len(ok), ref.get("complete_runs", "-"))
+        log.info("| crashes | %d/%d | 0 | 0 |", sum(m["crashed"] for m in ok), len(ok))
+        stalls = sum(m["stalls"] for m in ok)
+        flight = sum(m["flight_time_s"] for m in ok)
+        log.info("| VFF stalls (escapes) per flight minute | %.2f (%.2f) | - | - |", 60 * stalls / flight,
+                 60 * sum(m["escapes"] for m in ok) / flight)
+        for key, unit in (("x", "cm"), ("y", "cm"), ("z", "cm")):
+            vals = [m["rmse_cm"][key] for m in ok if m["rmse_cm"][key] is not None]
+            log.info("| RMSE %s (median) | %s %s | %s | <= %s |", key, _fmt(statistics.median(vals)) if vals else "-",
+                     unit, ref.get("rmse_cm", "-"), 3 if key == "z" else 5)
+        yaws = [m["rmse_deg"]["yaw"] for m in ok if m["rmse_deg"]["yaw"] is not None]
+        log.info("| RMSE yaw (median) | %s deg | %s | <= 1 |", _fmt(statistics.median(yaws), 2) if yaws else "-",
+                 ref.get("yaw_deg", "-"))
+        ratio = [m["wall_time_s"] / m["flight_time_s"] for m in ok]
+        log.info("| wall / flight time (median) | %.2f | - | <= 1 on one core |", statistics.median(ratio))
+        log.info("")
+        log.info("| block | median of run medians ms | dissertation | target |")
+        log.info("|---|---|---|---|")
+        refs = {"vff": ("30", "<= 1"), "fusion": ("2", "<= 0.2"), "frontiers": ("fast", "<= 5 (20x20 m grid)")}
+        for block in sorted({b for m in ok for b in m["block_ms"]}):
+            vals = [m["block_ms"][block] for m in ok if block in m["block_ms"]]
+            d, t = refs.get(block, ("-", "-"))
+            log.info("| %s | %.3f | %s | %s |", block, statistics.median(vals), d, t)
+    if a.json_out:
+        a.json_out.write_text(json.dumps({"args": vars(a) | {"json_out": str(a.json_out)}, "load": [load0, load1],
+                                          "runs": results}, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()

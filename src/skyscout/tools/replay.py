@@ -1,0 +1,208 @@
+"""``skyscout replay BAG``: the estimation side of the NavStack (§4.1-4.3) on a recorded ROS 1 or ROS 2 bag.
+
+Messages are fed in the bag's order, grouped by equal stamp: one group is what one sensor step of the live
+runner saw (``sim fly --record`` writes each physics step's IMU, range and camera messages with one stamp and
+that step's ground truth), so a bag recorded from the simulator replays to the live run's estimate. The first
+frame starts the SLAM at the ground-truth pose when the bag has one (the known take-off pose, as the live
+runner does), else at the world origin (the world is the take-off pose: DESIGN.md).
+
+Output, like a flight's run folder: ``config.yaml``, ``events.jsonl``, ``groundtruth.tum`` (if the bag has
+ground truth), ``estimate.tum`` (the fused pose, world ENU / body FLU, at every frame), ``trajectory.csv``
+and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skyscout.config import Settings
+from skyscout.errors import InputError
+from skyscout.messages import GroundTruth, ImuSample, Message, PoseEstimate, RangeSample, RgbdFrame
+from skyscout.runs import RunFolder, tum_line
+
+log = logging.getLogger(__name__)
+
+TOPIC_KINDS = ("color_image", "depth_image", "camera_info", "rangefinder", "imu", "tf", "groundtruth_odom")
+
+
+def parse_topic_overrides(items: list[str] | None, settings: Settings) -> Any:
+    """``hardware.replay`` topics with ``KIND=/topic`` overrides -> ``BagTopics``; InputError naming a bad item."""
+    from pydantic import ValidationError
+
+    from skyscout.sources.rosbag import BagTopics
+
+    names = settings.hardware.replay.model_dump()
+    for item in items or []:
+        kind, sep, topic = item.partition("=")
+        kind = kind.strip()
+        if not sep or kind not in TOPIC_KINDS:
+            raise InputError(f"--topics '{item}': expected KIND=/topic with KIND one of {', '.join(TOPIC_KINDS)}")
+        names[kind] = topic.strip()
+    try:
+        return BagTopics(**names)
+    except ValidationError as exc:
+        raise InputError(f"--topics: {exc.errors()[0]['msg']}") from None
+
+
+def resolve_bag(path: Path) -> Path:
+    """A bag path, or a run folder holding ``bag/`` (what ``sim fly --record`` writes)."""
+    path = Path(path)
+    if path.is_dir() and not (path / "metadata.yaml").is_file() and (path / "bag").is_dir():
+        return path / "bag"
+    return path
+
+
+def step_groups(messages: Iterable[Message]) -> Iterator[list[Message]]:
+    """Consecutive messages with equal stamps, as lists (one live sensor step each)."""
+    group: list[Message] = []
+    for m in messages:
+        if group and m.t != group[0].t:
+            yield group
+            group = []
+        group.append(m)
+    if group:
+        yield group
+
+
+@dataclass
+class EstimateLog:
+    """What the stack estimated, one row per RGB-D frame: the fused pose for the autopilot (None before the
+    fusion starts) and whether the SLAM lost that frame."""
+
+    t: list[float] = field(default_factory=list)
+    poses: list[PoseEstimate | None] = field(default_factory=list)
+    lost: list[bool] = field(default_factory=list)
+
+    def positions(self) -> np.ndarray:
+        """(N, 3) fused positions, NaN where there was none."""
+        return np.array([[math.nan] * 3 if p is None else p.position_m for p in self.poses]).reshape(-1, 3)
+
+
+def feed_group(stack: Any, group: list[Message], log_: EstimateLog, first_frame_pose: np.ndarray | None) -> None:
+    """One sensor step into the NavStack, in message order (the live runner's order, tools/explore.py)."""
+    gt = next((m for m in group if isinstance(m, GroundTruth)), None)
+    for m in group:
+        if isinstance(m, ImuSample):
+            stack.on_imu(m)
+        elif isinstance(m, RangeSample):
+            stack.on_range(m)
+        elif isinstance(m, RgbdFrame):
+            T_true = gt.T_world_body if gt is not None else first_frame_pose
+            out = stack.on_frame(m, T_true)
+            log_.t.append(m.t)
+            log_.lost.append(out.lost)
+            log_.poses.append(stack.pose_for_autopilot(m.t))
+
+
+def run_replay(bag: Path, settings: Settings, topics: Any = None, *, max_time_s: float | None = None,
+               runs_name: str = "replay") -> dict[str, Any]:
+    """Replay ``bag`` through a NavStack; write ``runs/<name>-<UTC>/`` and return summary.json's object."""
+    from skyscout.sources.rosbag import BagReader
+    from skyscout.stack import NavStack
+
+    bag = resolve_bag(bag)
+    if topics is None:
+        topics = parse_topic_overrides(None, settings)
+    reader = BagReader(bag, topics)
+    run = RunFolder(settings.run.runs_dir, runs_name, settings)
+    run.event(0.0, "start", bag=str(bag), topics=topics.model_dump())
+    stack = NavStack(settings, estimator="full")
+    est = EstimateLog()
+    gt_t: list[float] = []
+    gt_T: list[np.ndarray] = []
+    counts = {"imu": 0, "range": 0, "frames": 0, "groundtruth": 0}
+    t_first: float | None = None
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    n_frames_before = 0
+    try:
+        for group in step_groups(reader):
+            t = group[0].t
+            t_first = t if t_first is None else t_first
+            if max_time_s is not None and t - t_first > max_time_s:
+                break
+            for m in group:
+                if isinstance(m, GroundTruth):
+                    counts["groundtruth"] += 1
+                    gt_t.append(m.t)
+                    gt_T.append(m.T_world_body)
+                    run.pose(m.t, m.T_world_body)
+                elif isinstance(m, ImuSample):
+                    counts["imu"] += 1
+                elif isinstance(m, RangeSample):
+                    counts["range"] += 1
+            start = np.eye(4) if n_frames_before == 0 else None
+            feed_group(stack, group, est, start)
+            counts["frames"] = len(est.t)
+            if len(est.t) > n_frames_before:
+                for k in range(n_frames_before, len(est.t)):
+                    if est.lost[k]:
+                        run.event(est.t[k], "frame_lost")
+                n_frames_before = len(est.t)
+    finally:
+        stack.close()
+    wall_s, cpu_s = time.perf_counter() - wall0, time.process_time() - cpu0
+    if counts["frames"] == 0:
+        run.close()
+        raise InputError(f"bag {bag} has no RGB-D frames on {topics.color_image} + {topics.depth_image} + "
+                         f"{topics.camera_info}: name the topics with --topics KIND=/topic")
+    summary = _write(run, est, np.array(gt_t), np.array(gt_T).reshape(-1, 4, 4), counts, bag, reader.stats,
+                     wall_s, cpu_s)
+    run.close()
+    return summary
+
+
+def _write(run: RunFolder, est: EstimateLog, gt_t: np.ndarray, gt_T: np.ndarray, counts: dict[str, int],
+           bag: Path, bag_stats: dict[str, int], wall_s: float, cpu_s: float) -> dict[str, Any]:
+    from skyscout.metrics.trajectory import associate_times, ate
+
+    p = run.path
+    with open(p / "estimate.tum", "w") as fh:
+        for pose in est.poses:
+            if pose is not None:
+                fh.write(tum_line(pose.t, pose.T_world_body))
+    with open(p / "trajectory.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "x_est", "y_est", "z_est", "yaw_est", "lost"])
+        for t, pose, lost in zip(est.t, est.poses, est.lost, strict=True):
+            if pose is None:
+                w.writerow([f"{t:.6f}", "", "", "", "", int(lost)])
+            else:
+                T = pose.T_world_body
+                w.writerow([f"{t:.6f}", *(f"{v:.6f}" for v in T[:3, 3]), f"{math.atan2(T[1, 0], T[0, 0]):.6f}",
+                            int(lost)])
+    have = [i for i, pose in enumerate(est.poses) if pose is not None]
+    ate_m = None
+    if len(gt_t) and have:
+        t_est = np.array([est.t[i] for i in have])
+        T_est = np.array([est.poses[i].T_world_body for i in have])
+        i_e, i_r = associate_times(t_est, gt_t, 0.02)
+        if len(i_e):
+            ate_m = ate(T_est[i_e], gt_T[i_r], align=False)[0]
+    lost = int(sum(est.lost))
+    summary = {
+        "run_dir": str(p),
+        "bag": str(bag),
+        "messages": counts,
+        "bag_stats": dict(bag_stats),
+        "frames": len(est.t),
+        "frames_lost": lost,
+        "tracked_ratio": round(1.0 - lost / max(len(est.t), 1), 4),
+        "estimates": len(have),
+        "duration_s": round(est.t[-1] - est.t[0], 3) if est.t else 0.0,
+        "ate_m": None if ate_m is None else round(ate_m, 4),
+        "wall_time_s": round(wall_s, 3),
+        "cpu_time_s": round(cpu_s, 3),
+    }
+    run.write_json("summary.json", summary)
+    log.info("replay of %s: %d frames (%d lost), ATE %s m; run folder %s", bag, len(est.t), lost,
+             "n/a" if ate_m is None else f"{ate_m:.3f}", p)
+    return summary

@@ -1,0 +1,212 @@
+"""Replay of recorded bags through the NavStack (ROS 2 from the simulator, ROS 1 files), and the live sources."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.rosbag1 import Writer as Ros1Writer
+from typer.testing import CliRunner
+
+from skyscout.autopilot.base import FlightMode
+from skyscout.config import load_settings
+from skyscout.errors import InputError
+from skyscout.flight import SimFlight
+from skyscout.messages import CameraIntrinsics, ImuSample, RangeSample, RgbdFrame
+from skyscout.metrics.trajectory import read_tum
+from skyscout.sim.scene import load_scene
+from skyscout.sources.rosbag import (
+    TYPESTORE_ROS1,
+    BagReader,
+    BagTopics,
+    BagWriter,
+    imu_to_ros,
+    range_to_ros,
+    rgbd_to_ros,
+)
+from skyscout.stack import NavStack
+from skyscout.tools.replay import parse_topic_overrides, run_replay
+
+LIVE_S = 2.5
+
+
+def _settings(tmp_path: Path, *extra: str):
+    return load_settings(None, ["sim.camera.width=320", "sim.camera.height=240", "run.seed=3",
+                                f"run.runs_dir={tmp_path / 'runs'}", *extra])
+
+
+def _live_run(tmp_path: Path, settings) -> tuple[list[float], np.ndarray, list[bool]]:
+    """A recorded SimFlight whose sensor stream drives a NavStack in-process, as tools/explore.py does."""
+    stack = NavStack(settings, estimator="full")
+    times: list[float] = []
+    est: list[np.ndarray] = []
+    lost: list[bool] = []
+    writer = BagWriter(tmp_path / "bag")
+    writer.open()
+
+    def on_messages(msgs, gt) -> None:
+        for m in msgs:
+            if isinstance(m, ImuSample):
+                stack.on_imu(m)
+            elif isinstance(m, RangeSample):
+                stack.on_range(m)
+            elif isinstance(m, RgbdFrame):
+                out = stack.on_frame(m, None if gt is None else gt.T_world_body)
+                pose = stack.pose_for_autopilot(m.t)
+                times.append(m.t)
+                lost.append(out.lost)
+                est.append(np.full(3, np.nan) if pose is None else pose.position_m.copy())
+        for m in msgs:  # what `sim fly --record` writes: the step's messages, then its ground truth
+            writer.write(m)
+        writer.write(gt if gt is not None else flight.sim.ground_truth())
+
+    flight = SimFlight(load_scene("room"), settings, render=True, before_vision=on_messages)
+    try:
+        armed = False
+        while flight.t < LIVE_S:
+            flight.step()
+            if not armed and flight.t >= 0.5:
+                flight.autopilot.arm()
+                flight.autopilot.takeoff(1.0)
+                armed = True
+        assert flight.autopilot.mode == FlightMode.TAKEOFF and flight.sim.crash is None
+    finally:
+        flight.close()
+        writer.close()
+        stack.close()
+    return times, np.array(est), lost
+
+
+def test_replay_of_a_simulator_bag_gives_the_live_estimate(tmp_path: Path) -> None:
+    settings = _settings(tmp_path)
+    t_live, p_live, lost_live = _live_run(tmp_path, settings)
+    summary = run_replay(tmp_path / "bag", settings)
+    run = Path(summary["run_dir"])
+    assert {"config.yaml", "summary.json", "estimate.tum", "trajectory.csv", "groundtruth.tum"} <= \
+        {p.name for p in run.iterdir()}
+    assert json.loads((run / "summary.json").read_text())["frames"] == len(t_live) == summary["frames"]
+    assert summary["frames_lost"] == sum(lost_live)
+    t_rep, T_rep = read_tum(run / "estimate.tum")
+    have = ~np.isnan(p_live[:, 0])
+    assert have.sum() > 0.8 * len(t_live)  # the stack did estimate (a trajectory, not an empty comparison)
+    np.testing.assert_allclose(t_rep, np.array(t_live)[have], rtol=0, atol=1e-6)  # TUM: microseconds
+    diff = np.abs(T_rep[:, :3, 3] - p_live[have])
+    # equal up to the float32 of sensor_msgs/Range (the only lossy field of the bag) and TUM's 9 decimals
+    assert diff.max() < 1e-5, diff.max()
+    climb = p_live[have][-1, 2] - p_live[have][0, 2]
+    assert climb > 0.2  # the vehicle took off: the estimate moved
+    assert summary["ate_m"] is not None and summary["ate_m"] < 0.1
+
+
+def _ros1(msg):
+    """A ROS 2 message of the Humble store as the same message of the ROS 1 Noetic store (seq = 0)."""
+    cls = TYPESTORE_ROS1.types[msg.__msgtype__]
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.name == "__msgtype__" or f.name.isupper() and len(f.name) > 1 and not hasattr(msg, f.name.lower()):
+            continue
+        src = f.name if hasattr(msg, f.name) else f.name.lower()
+        if f.name == "seq":
+            values["seq"] = 0
+            continue
+        v = getattr(msg, src)
+        values[f.name] = _ros1(v) if hasattr(v, "__msgtype__") else v
+    return cls(**values)
+
+
+def test_ros1_bag_reads_back(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    intr = CameraIntrinsics(32, 24, 30.0, 30.5, 15.5, 11.5)
+    frame = RgbdFrame(0.5, rng.integers(0, 256, (24, 32, 3), dtype=np.uint8),
+                      rng.uniform(0.3, 4.0, (24, 32)).astype(np.float32), intr)
+    imu = ImuSample(0.25, [0.1, 0.2, 0.3], [0.0, 0.0, 9.81])
+    rng_s = RangeSample(0.3, 1.25)
+    topics = BagTopics()
+    path = tmp_path / "flight.bag"
+    with Ros1Writer(path) as w:
+        records = [(topics.imu, imu_to_ros(imu), 250_000_000), (topics.rangefinder, range_to_ros(rng_s), 300_000_000)]
+        records += list(zip((topics.color_image, topics.depth_image, topics.camera_info), rgbd_to_ros(frame),
+                            [500_000_000] * 3, strict=True))
+        conns = {}
+        for topic, msg, ns in records:
+            r1 = _ros1(msg)
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, r1.__msgtype__, typestore=TYPESTORE_ROS1)
+            w.write(conns[topic], ns, TYPESTORE_ROS1.serialize_ros1(r1, r1.__msgtype__))
+    back = list(BagReader(path))
+    assert [type(m) for m in back] == [ImuSample, RangeSample, RgbdFrame]
+    assert np.array_equal(back[0].accel_m_s2, imu.accel_m_s2) and back[1].range_m == 1.25
+    assert np.array_equal(back[2].rgb, frame.rgb) and np.array_equal(back[2].depth_m, frame.depth_m)
+    assert back[2].intrinsics == intr and back[2].t == 0.5
+
+
+def test_topic_overrides() -> None:
+    s = load_settings(None, ["hardware.replay.imu=/mavros/imu/data_raw"])
+    t = parse_topic_overrides(["rangefinder=/vl53/range", "color_image=/cam/rgb"], s)
+    assert (t.imu, t.rangefinder, t.color_image) == ("/mavros/imu/data_raw", "/vl53/range", "/cam/rgb")
+    for bad in (["nope=/x"], ["imu"], ["imu=not a topic"], ["imu=/camera/color/image_raw"]):
+        with pytest.raises(InputError):
+            parse_topic_overrides(bad, s)
+
+
+def test_replay_cli_with_custom_topics_and_a_bag_without_frames(tmp_path: Path) -> None:
+    from skyscout.cli import app
+
+    topics = BagTopics(imu="/my/imu", rangefinder="/my/range", color_image="/c/rgb", depth_image="/c/depth",
+                       camera_info="/c/info")
+    rng = np.random.default_rng(1)
+    intr = CameraIntrinsics(64, 48, 60.0, 60.0, 31.5, 23.5)
+    with BagWriter(tmp_path / "bag", topics) as w:
+        for i in range(5):
+            t = 0.1 * i
+            w.write(ImuSample(t, [0, 0, 0], [0, 0, 9.81]))
+            w.write(RgbdFrame(t, rng.integers(0, 256, (48, 64, 3), dtype=np.uint8),
+                              np.full((48, 64), 2.0, np.float32), intr))
+    runs = f"run.runs_dir={tmp_path / 'runs'}"
+    res = CliRunner().invoke(app, ["replay", str(tmp_path / "bag"), "--set", runs, "--json"])
+    assert res.exit_code != 0 and isinstance(res.exception, InputError) and "--topics" in str(res.exception)
+    args = ["replay", str(tmp_path / "bag"), "--topics", "imu=/my/imu", "--topics", "rangefinder=/my/range",
+            "--topics", "color_image=/c/rgb", "--topics", "depth_image=/c/depth", "--topics", "camera_info=/c/info",
+            "--set", runs, "--json"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["frames"] == 5 and out["messages"]["imu"] == 5 and out["ate_m"] is None
+
+
+def test_realsense_without_pyrealsense2_is_a_clear_input_error(monkeypatch) -> None:
+    import builtins
+
+    from skyscout.sources.frames import open_frames
+
+    real_import = builtins.__import__
+
+    def no_realsense(name, *a, **kw):
+        if name == "pyrealsense2" or name.startswith("pyrealsense2."):
+            raise ImportError("No module named 'pyrealsense2'")
+        return real_import(name, *a, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", no_realsense)
+    with pytest.raises(InputError, match=r"skyscout\[realsense\]"):
+        open_frames("realsense:", load_settings())
+    with pytest.raises(InputError, match=r"skyscout\[realsense\]"):
+        open_frames("realsense:/data/d435i.bag", load_settings())
+
+
+def test_realsense_frame_conversion() -> None:
+    from skyscout.sources.realsense import rgbd_from_arrays
+
+    color = np.zeros((4, 6, 3), np.uint8)
+    color[..., 0] = 200
+    depth = np.array([[0, 1000, 65535, 250, 0, 1]] * 4, np.uint16)
+    intr = CameraIntrinsics(6, 4, 5.0, 5.0, 2.5, 1.5)
+    f = rgbd_from_arrays(12.5, color, depth, 0.001, intr, max_depth_m=10.0)
+    assert f.t == 12.5 and f.rgb[0, 0, 0] == 200
+    np.testing.assert_allclose(f.depth_m[0], [0.0, 1.0, 0.0, 0.25, 0.0, 0.001], rtol=1e-6)  # > max: invalid
+    with pytest.raises(InputError):
+        rgbd_from_arrays(0.0, color[:2], depth, 0.001, intr)
+    assert math.isfinite(float(f.depth_m.max()))
