@@ -131,3 +131,66 @@ def test_route_goes_through_the_gap_with_clearance_and_fails_when_closed() -> No
     closed = OccupancyGrid2D(np.where(np.arange(120)[None, :] // 2 == 30, CellState.OCCUPIED, grid.data)
                              .astype(np.int8), (0.0, 0.0), 0.05)
     assert grid_route(closed, np.array([1.0, 1.0]), np.array([5.0, 1.0]), 0.35) is None
+
+
+class _FakeAutopilot:
+    """Records commands; never reaches a target (the mission stays where the loss happens)."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple] = []
+        self.armed = False
+
+    def arm(self) -> None:
+        self.armed = True
+
+    def takeoff(self, altitude_m: float) -> None:
+        self.calls.append(("takeoff", altitude_m))
+
+    def goto(self, position_m: np.ndarray, yaw_rad: float) -> None:
+        self.calls.append(("goto", tuple(np.round(position_m, 3)), yaw_rad))
+
+    def land(self) -> None:
+        self.calls.append(("land",))
+
+    def at_target(self) -> bool:
+        return False
+
+    def state(self):
+        from types import SimpleNamespace
+
+        return SimpleNamespace(armed=self.armed, yaw_rad=0.0)
+
+
+def _fly_loss(policy: str, lost_s: float) -> tuple[object, _FakeAutopilot]:
+    """100 Hz mission steps: 2 s tracked, ``lost_s`` of odometry loss, 2 s tracked again."""
+    from types import SimpleNamespace
+
+    from skyscout.config import MissionConfig, Settings
+    from skyscout.mission import Mission
+
+    cfg = MissionConfig(on_odometry_loss=policy, max_lost_s=1.0)
+    ap = _FakeAutopilot()
+    mission = Mission(SimpleNamespace(settings=Settings()), ap, cfg, np.array([1.0, 2.0, 1.0]), 0.0)
+    p = np.array([1.5, 2.5, 1.0])
+    for k in range(int(100 * (4.0 + lost_s))):
+        t = 0.01 * k
+        mission.step(t, p, 0.3, 2.0 <= t < 2.0 + lost_s)
+    return mission, ap
+
+
+def test_odometry_loss_holds_then_continues_or_lands_as_configured() -> None:
+    """§4.5: a loss beyond max_lost_s lands at the last position (dissertation) or holds and continues when
+    the odometry recovers; both outcomes are counted. A short loss changes nothing."""
+    from skyscout.mission import Phase
+
+    m, ap = _fly_loss("continue", 2.0)
+    assert m.counters.odometry_losses == 1 and m.counters.recovered == 1 and m.counters.landed_on_loss == 0
+    assert m.phase == Phase.TAKEOFF and ("land",) not in ap.calls
+    assert ("goto", (1.5, 2.5, 1.0), 0.3) in ap.calls  # held where it was while lost
+    m, ap = _fly_loss("land", 2.0)
+    assert m.counters.odometry_losses == 1 and m.counters.landed_on_loss == 1 and m.phase == Phase.LAND
+    assert ap.calls[-1] == ("land",)
+    m, ap = _fly_loss("continue", 5.0)  # still lost after 3 x max_lost_s: land even when continuing
+    assert m.counters.landed_on_loss == 1 and m.phase == Phase.LAND
+    m, ap = _fly_loss("land", 0.5)
+    assert m.counters.odometry_losses == 0 and m.phase == Phase.TAKEOFF and ("land",) not in ap.calls
