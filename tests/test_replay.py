@@ -35,8 +35,8 @@ LIVE_S = 2.5
 
 
 def _settings(tmp_path: Path, *extra: str):
-    return load_settings(None, ["sim.camera.width=320", "sim.camera.height=240", "run.seed=3",
-                                f"run.runs_dir={tmp_path / 'runs'}", *extra])
+    # 640x480: the odometry's feature thresholds are tuned for it (at 320x240 most frames are lost)
+    return load_settings(None, ["run.seed=3", f"run.runs_dir={tmp_path / 'runs'}", *extra])
 
 
 def _live_run(tmp_path: Path, settings) -> tuple[list[float], np.ndarray, list[bool]]:
@@ -89,7 +89,7 @@ def test_replay_of_a_simulator_bag_gives_the_live_estimate(tmp_path: Path) -> No
     assert {"config.yaml", "summary.json", "estimate.tum", "trajectory.csv", "groundtruth.tum"} <= \
         {p.name for p in run.iterdir()}
     assert json.loads((run / "summary.json").read_text())["frames"] == len(t_live) == summary["frames"]
-    assert summary["frames_lost"] == sum(lost_live)
+    assert summary["frames_lost"] == sum(lost_live) and sum(lost_live) < 0.2 * len(lost_live)
     t_rep, T_rep = read_tum(run / "estimate.tum")
     have = ~np.isnan(p_live[:, 0])
     assert have.sum() > 0.8 * len(t_live)  # the stack did estimate (a trajectory, not an empty comparison)

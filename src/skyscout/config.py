@@ -147,8 +147,9 @@ class MissionConfig(_Block):
     # if the odometry recovers (re-initialised, reset counter +1) before max_lost_s
     on_odometry_loss: Literal["land", "continue"] = "continue"
     max_lost_s: float = Field(2.0, gt=0.0)
-    # a loop-closure correction larger than this is a pose jump: the fusion is told (reset counter + 1) and
-    # the planner's grid is rebuilt from the corrected nodes, at most every grid_rebuild_interval_s
+    # a loop-closure correction larger than this is a pose jump: the planner's grid is rebuilt from the
+    # corrected nodes (at most every grid_rebuild_interval_s) and the height block restarts its floor plane
+    # (the fusion has its own, finer threshold: fusion.reset_on_correction_m)
     correction_m: float = Field(0.05, gt=0.0)
     correction_deg: float = Field(2.0, gt=0.0)
     grid_rebuild_interval_s: float = Field(10.0, ge=0.0)
