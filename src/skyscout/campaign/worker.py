@@ -186,8 +186,8 @@ def execute(task: RunTask) -> dict[str, Any]:
             settings = load_settings(None, [*task.overrides, f"run.seed={task.seed}", f"run.runs_dir={run_dir}"])
             with _deadline(task.timeout_s):
                 metrics = KINDS[task.kind](task, settings, run_dir)
-        except RunTimeout as exc:
-            status, error = "failed", f"timeout: {exc}"
+        except RunTimeout:
+            status, error = "failed", f"timeout: over {task.timeout_s:g} s of wall time"
         except Exception as exc:  # the run's failure is its result; the campaign goes on
             status, error = "failed", f"{type(exc).__name__}: {exc}"
             tb = traceback.format_exc(limit=8)
