@@ -126,7 +126,7 @@ def test_dask_local_cluster_gives_the_same_results_for_the_same_seeds(
 
     out_local, _ = local_run
     spec = load_spec(tiny_spec(tmp_path))
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster:
         summary = run_campaign(spec, tmp_path / "out", scheduler=cluster.scheduler_address, tty=False)
     assert summary["executor"].startswith("dask:") and summary["runs"]["ok"] == 4
     local = seed_view(ResultStore(out_local).all())
