@@ -81,9 +81,16 @@ def _live_run(tmp_path: Path, settings) -> tuple[list[float], np.ndarray, list[b
     return times, np.array(est), lost
 
 
-def test_replay_of_a_simulator_bag_gives_the_live_estimate(tmp_path: Path) -> None:
-    settings = _settings(tmp_path)
-    t_live, p_live, lost_live = _live_run(tmp_path, settings)
+@pytest.fixture(scope="module")
+def sim_bag(tmp_path_factory):
+    """One recorded live run for the module: (folder with bag/, settings, frame times, positions, lost)."""
+    tmp = tmp_path_factory.mktemp("live")
+    settings = _settings(tmp)
+    return (tmp, settings, *_live_run(tmp, settings))
+
+
+def test_replay_of_a_simulator_bag_gives_the_live_estimate(sim_bag) -> None:
+    tmp_path, settings, t_live, p_live, lost_live = sim_bag
     summary = run_replay(tmp_path / "bag", settings)
     run = Path(summary["run_dir"])
     assert {"config.yaml", "summary.json", "estimate.tum", "trajectory.csv", "groundtruth.tum"} <= \
@@ -210,3 +217,33 @@ def test_realsense_frame_conversion() -> None:
     with pytest.raises(InputError):
         rgbd_from_arrays(0.0, color[:2], depth, 0.001, intr)
     assert math.isfinite(float(f.depth_m.max()))
+
+
+def test_fly_replay_source_against_the_fake_autopilot(sim_bag, tmp_path: Path) -> None:
+    """``skyscout fly --source replay:BAG --mission hover`` end to end against the fake ArduPilot."""
+    from test_mavlink import FakeArduPilot
+
+    from skyscout.tools.fly_live import run_fly_live
+
+    bag_dir, _, t_live, _, _ = sim_bag
+    fake = FakeArduPilot("tcp", prearm_delay_s=0.3, vision_timeout_s=0.6)
+    try:
+        settings = _settings(tmp_path, f"hardware.mavlink.connection={fake.url}", "hardware.mavlink.heartbeat_hz=5",
+                             "hardware.mavlink.ready_timeout_s=5", "hardware.mavlink.land_timeout_s=10",
+                             "hardware.fly.hover_s=0.3", "mission.takeoff_altitude_m=0.5",
+                             "hardware.fly.replay_speed=0.5")  # half speed: the stack keeps up on 2 shared cores
+        result = run_fly_live(settings, f"replay:{bag_dir}", "hover")
+        assert result["ready"] and result["armed_ever"] and result["landed"], result
+        # the mission ends (done) once the vehicle is down, or the bag ends first and skyscout lands it
+        assert result["phase"] == "done" or result["frames"] == len(t_live), result
+        assert result["frames"] > 40 and result["frames_lost"] == 0
+        commands = [c for c, r in fake.commands if r == 0]
+        assert 400 in commands and 22 in commands  # ARM_DISARM and NAV_TAKEOFF accepted
+        assert fake.dropped_odometry == 0 and len(fake.odometry) == result["poses_sent"]
+        assert fake.odometry_rate_hz(window_s=1.0) >= 30.0 and result["pose_rate_hz"] >= 30.0
+        assert result["poses_stale_not_sent"] == 0
+        run = Path(result["run_dir"])
+        assert (run / "estimate.tum").stat().st_size > 0 and (run / "summary.json").is_file()
+        assert "armed" in (run / "events.jsonl").read_text()
+    finally:
+        fake.close()

@@ -31,7 +31,7 @@ class MavlinkConfig(_Block):
     target_system: int = Field(1, ge=1, le=255)
     target_component: int = Field(1, ge=0, le=255)  # MAV_COMP_ID_AUTOPILOT1
     message: Literal["ODOMETRY", "VISION_POSITION_ESTIMATE"] = "ODOMETRY"
-    rate_hz: float = Field(30.0, ge=30.0, le=200.0)  # ArduPilot wants >= 30 Hz external navigation
+    rate_hz: float = Field(40.0, ge=30.0, le=200.0)  # >= 30 Hz external navigation, with margin for jitter
     heartbeat_hz: float = Field(1.0, gt=0.0, le=10.0)
     link_timeout_s: float = Field(3.0, gt=0.0)  # no HEARTBEAT for this long: the link is down, reconnect
     reconnect_interval_s: float = Field(1.0, gt=0.0)
@@ -90,6 +90,9 @@ class FlyLiveConfig(_Block):
     rangefinder: Literal["uart", "autopilot", "none"] = "uart"  # where the live range comes from
     hover_s: float = Field(10.0, ge=0.0)  # --mission hover: hold this long at the take-off altitude
     replay_speed: float = Field(1.0, gt=0.0, le=20.0)  # replay:BAG sources are paced at this x real time
+    # the fused state is sent at hardware.mavlink.rate_hz carried forward to the present; older than this
+    # (the stack has fallen behind its sensors) it is stale and not sent
+    max_pose_age_s: float = Field(0.25, gt=0.0, le=2.0)
     mission_rate_hz: float = Field(20.0, gt=0.0, le=200.0)
     max_time_s: float = Field(900.0, gt=0.0)
 

@@ -237,6 +237,7 @@ class MavlinkAutopilot:
         self._ranges: deque[RangeSample] = deque(maxlen=1000)
         self._boot_offset_s: float | None = None
         self._events: list[AutopilotEvent] = []
+        self.event_log: list[AutopilotEvent] = []  # every event of the session (state() drains only _events)
         # what we sent
         self._phase = FlightMode.DISARMED
         self.target_m: np.ndarray | None = None
@@ -400,16 +401,16 @@ class MavlinkAutopilot:
                 if not self._link_up:
                     log.info("MAVLink: vehicle %d is up (autopilot type %d)", src, msg.autopilot)
                     self._link_up = True
-                    self._events.append(AutopilotEvent(self.clock(), "link_up", self.url))
+                    self._push(AutopilotEvent(self.clock(), "link_up", self.url))
                 self._last_heartbeat = now
                 self._autopilot_type = msg.autopilot
                 armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
                 if msg.custom_mode != self._custom_mode:
                     name = _MODE_NAMES.get(msg.custom_mode, str(msg.custom_mode))
-                    self._events.append(AutopilotEvent(self.clock(), "mode", name))
+                    self._push(AutopilotEvent(self.clock(), "mode", name))
                     log.info("MAVLink: mode %s", name)
                 if armed != self._armed:
-                    self._events.append(AutopilotEvent(self.clock(), "armed" if armed else "disarmed"))
+                    self._push(AutopilotEvent(self.clock(), "armed" if armed else "disarmed"))
                     log.info("MAVLink: %s", "armed" if armed else "disarmed")
                     if not armed:
                         self._phase = FlightMode.DISARMED
@@ -439,7 +440,7 @@ class MavlinkAutopilot:
                 self.stats.statustexts += 1
                 level = logging.ERROR if msg.severity <= 3 else logging.WARNING if msg.severity == 4 else logging.INFO
                 log.log(level, "autopilot: %s", text)
-                self._events.append(AutopilotEvent(self.clock(), "statustext", text))
+                self._push(AutopilotEvent(self.clock(), "statustext", text))
             elif kind == "DISTANCE_SENSOR":
                 if msg.orientation == mav.MAV_SENSOR_ROTATION_PITCH_270:  # downward
                     arrival = self.clock()
@@ -470,7 +471,12 @@ class MavlinkAutopilot:
 
     def _event(self, kind: str, detail: str = "") -> None:
         with self._cv:
-            self._events.append(AutopilotEvent(self.clock(), kind, detail))
+            self._push(AutopilotEvent(self.clock(), kind, detail))
+
+    def _push(self, event: AutopilotEvent) -> None:
+        """Queue an event for ``state()`` and keep it in ``event_log`` (call with ``_cv`` held)."""
+        self._events.append(event)
+        self.event_log.append(event)
 
     def _last_text(self, since: float) -> str:
         with self._cv:

@@ -1,0 +1,382 @@
+"""``skyscout fly``: a real vehicle over MAVLink, fed by the NavStack on live or replayed sensors (§4.3, §5.3).
+
+One loop, in message order: every sensor message goes into the NavStack, and the fused state is handed to a
+``PoseRelay`` thread that sends it to the flight controller as external navigation at a steady
+``hardware.mavlink.rate_hz`` (wall clock), carried forward to the present by the fusion's own model. While the
+SLAM has lost the latest frame, or when the stack has fallen more than ``hardware.fly.max_pose_age_s`` behind
+its sensors, nothing is sent (ArduPilot then lands by itself after its own timeout, and the mission's
+odometry-loss rule applies). The
+mission (the §5.2.2 exploration, or a hover) starts once the vehicle reports ready: EKF origin set, EKF flags
+healthy, pre-arm checks passed.
+
+Sources: ``realsense`` (a live camera; rangefinder + IMU from the microcontroller over UART, or the range from
+the autopilot's DISTANCE_SENSOR), ``realsense:FILE.bag`` (the camera's recording) and ``replay:BAG`` (a ROS
+1/2 bag, e.g. one ``sim fly --record`` wrote), both paced at ``hardware.fly.replay_speed`` x real time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skyscout.config import Settings
+from skyscout.errors import AutopilotError, InputError
+from skyscout.fusion.kalman import FusedState
+from skyscout.messages import GroundTruth, ImuSample, Message, RangeSample, RgbdFrame
+from skyscout.runs import RunFolder, tum_line
+
+log = logging.getLogger(__name__)
+
+REPLAY_PREFIX = "replay:"
+
+
+# --- sources ---------------------------------------------------------------------------------------
+
+
+class Pacer:
+    """Replays recorded messages no faster than ``speed`` x their own clock; ``now()`` is that clock's present."""
+
+    def __init__(self, messages: Iterator[Message], speed: float) -> None:
+        self._messages, self.speed = messages, speed
+        self._t0: float | None = None
+        self._wall0 = time.monotonic()
+
+    def now(self) -> float:
+        """The message clock's present (seconds); -inf before the first message."""
+        if self._t0 is None:
+            return -math.inf
+        return self._t0 + (time.monotonic() - self._wall0) * self.speed
+
+    def __iter__(self) -> Iterator[Message]:
+        for m in self._messages:
+            if self._t0 is None:
+                self._t0, self._wall0 = m.t, time.monotonic()
+            delay = self._wall0 + (m.t - self._t0) / self.speed - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            yield m
+
+
+def extrapolate(state: FusedState, t: float) -> FusedState:
+    """The fused state carried forward to ``t`` by the fusion's own constant-acceleration model (§4.3 eq. 9)."""
+    dt = t - state.t
+    F = np.array([1.0, dt, 0.5 * dt * dt])
+    p = state.position_m * F[0] + state.velocity_m_s * F[1] + state.acceleration_m_s2 * F[2]
+    v = state.velocity_m_s + state.acceleration_m_s2 * dt
+    e = state.euler_rad + state.euler_rate_rad_s * dt + state.euler_accel_rad_s2 * F[2]
+    e = (e + math.pi) % (2 * math.pi) - math.pi
+    r = state.euler_rate_rad_s + state.euler_accel_rad_s2 * dt
+    return dataclasses.replace(state, t=t, position_m=p, velocity_m_s=v, euler_rad=e, euler_rate_rad_s=r)
+
+
+class PoseRelay:
+    """Sends the latest fused state to the autopilot at a steady ``rate_hz`` on the wall clock.
+
+    The sensor loop publishes the fused state after every message (None while the SLAM is lost: nothing is
+    sent); this thread carries it forward to the source clock's present (``now``) and sends it. A state older
+    than ``max_age_s`` there is stale (the stack has fallen behind the sensors) and is not sent either.
+    """
+
+    def __init__(self, autopilot: Any, rate_hz: float, now: Callable[[], float], max_age_s: float) -> None:
+        self.ap, self.period, self.now, self.max_age_s = autopilot, 1.0 / rate_hz, now, max_age_s
+        self._state: FusedState | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.sent: list[tuple[float, np.ndarray]] = []
+        self.stale = 0
+        self._thread = threading.Thread(target=self._loop, daemon=True, name="pose-relay")
+        self._thread.start()
+
+    def publish(self, state: FusedState | None) -> None:
+        with self._lock:
+            self._state = state
+
+    def _loop(self) -> None:
+        due = time.monotonic()
+        while not self._stop.is_set():
+            due += self.period
+            self._stop.wait(max(0.0, due - time.monotonic()))
+            if due < time.monotonic() - self.period:
+                due = time.monotonic()  # never burst to catch up
+            with self._lock:
+                state = self._state
+            if state is None:
+                continue
+            t = self.now()
+            if not math.isfinite(t) or t - state.t > self.max_age_s:
+                self.stale += 1
+                continue
+            pose = extrapolate(state, max(t, state.t)).to_pose_estimate()
+            self.ap.send_vision_pose(pose)
+            self.sent.append((pose.t, pose.T_world_body))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+class LiveSensors:
+    """A live RealSense plus the microcontroller's UART, merged in arrival order (threads into one queue)."""
+
+    def __init__(self, settings: Settings, use_uart: bool, bag: Path | None = None) -> None:
+        from skyscout.sources.realsense import RealsenseCamera
+
+        hw = settings.hardware
+        self.camera = RealsenseCamera(hw.realsense, bag, settings.sim.camera.max_depth_m)
+        self.uart = None
+        if use_uart:
+            from skyscout.sources.uart import UartReader
+
+            self.uart = UartReader(hw.uart.port, hw.uart.baud, clock=time.time, timeout_s=hw.uart.read_timeout_s)
+        self._q: queue.Queue = queue.Queue(maxsize=2000)
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._threads = [threading.Thread(target=self._run_camera, daemon=True, name="realsense")]
+        if self.uart is not None:
+            self._threads.append(threading.Thread(target=self._run_uart, daemon=True, name="uart"))
+        for th in self._threads:
+            th.start()
+
+    def _run_camera(self) -> None:
+        try:
+            for frame in self.camera.frames():
+                if self._stop.is_set():
+                    break
+                self._q.put(frame)
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+            self._error = exc
+        finally:
+            self._q.put(None)
+
+    def _run_uart(self) -> None:
+        try:
+            while not self._stop.is_set():
+                for m in self.uart.poll():
+                    self._q.put(m)
+        except BaseException as exc:  # noqa: BLE001
+            self._error = exc
+            self._q.put(None)
+
+    def __iter__(self) -> Iterator[Message]:
+        while True:
+            m = self._q.get()
+            if m is None:
+                if self._error is not None:
+                    raise self._error
+                return
+            yield m
+
+    def close(self) -> None:
+        self._stop.set()
+        for th in self._threads:
+            th.join(timeout=2.0)
+        self.camera.close()
+        if self.uart is not None:
+            self.uart.close()
+
+
+def open_source(settings: Settings, source: str) -> tuple[Iterable[Message], Callable[[], float],
+                                                         Callable[[], None], str]:
+    """(messages, the source clock's present, close, kind) for ``realsense``, ``realsense:FILE.bag``,
+    ``replay:BAG``."""
+    fly = settings.hardware.fly
+    if source.startswith(REPLAY_PREFIX):
+        from skyscout.sources.rosbag import BagReader
+        from skyscout.tools.replay import parse_topic_overrides, resolve_bag
+
+        bag = resolve_bag(Path(source[len(REPLAY_PREFIX):]))
+        pacer = Pacer(iter(BagReader(bag, parse_topic_overrides(None, settings))), fly.replay_speed)
+        return pacer, pacer.now, lambda: None, "replay"
+    if source == "realsense" or source.startswith("realsense:"):
+        from skyscout.sources.realsense import parse_spec
+
+        bag = parse_spec(source)
+        live = LiveSensors(settings, use_uart=fly.rangefinder == "uart" and bag is None, bag=bag)
+        if bag is None:
+            return live, time.time, live.close, "realsense"  # RealSense global time and UART: the host clock
+        pacer = Pacer(iter(live), fly.replay_speed)
+        return pacer, pacer.now, live.close, "realsense"
+    raise InputError(f"--source '{source}': expected 'realsense', 'realsense:FILE.bag' or 'replay:BAG'")
+
+
+# --- the hover mission ---------------------------------------------------------------------------------
+
+
+class HoverMission:
+    """Arm, take off to the mission altitude, hold ``hover_s`` where the take-off ended, land.
+
+    The same ``step(t, position_m, yaw_rad, lost)`` as ``Mission``; phases preflight, takeoff, hover, land,
+    done."""
+
+    def __init__(self, autopilot: Any, altitude_m: float, hover_s: float, takeoff_timeout_s: float = 20.0) -> None:
+        self.ap, self.altitude_m, self.hover_s, self.takeoff_timeout_s = autopilot, altitude_m, hover_s, \
+            takeoff_timeout_s
+        self.phase = _Phase("preflight")
+        self._t_phase = 0.0
+
+    def _set(self, t: float, name: str) -> None:
+        log.info("t=%.1f hover mission: %s", t, name)
+        self.phase = _Phase(name)
+        self._t_phase = t
+
+    def step(self, t: float, position_m: np.ndarray | None, yaw_rad: float, lost: bool) -> None:
+        ap, p = self.ap, self.phase.value
+        if p == "preflight" and t >= 0.5:
+            ap.arm()
+            ap.takeoff(self.altitude_m)
+            self._set(t, "takeoff")
+        elif p == "takeoff" and (ap.at_target() or t - self._t_phase > self.takeoff_timeout_s):
+            if not ap.at_target():
+                log.warning("take-off target not reached in %.0f s: hovering where the vehicle is",
+                            self.takeoff_timeout_s)
+            self._set(t, "hover")
+        elif p == "hover" and t - self._t_phase >= self.hover_s:
+            ap.land()
+            self._set(t, "land")
+        elif p == "land" and not ap.state().armed:
+            self._set(t, "done")
+
+
+class _Phase:
+    def __init__(self, value: str) -> None:
+        self.value = value
+
+
+# --- the runner ----------------------------------------------------------------------------------------
+
+
+def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *,
+                 autopilot: Any = None) -> dict[str, Any]:
+    """Fly; write ``runs/fly-live-<UTC>/`` (config, events, estimate.tum, summary.json) and return the summary."""
+    from skyscout.autopilot.mavlink import MavlinkAutopilot
+    from skyscout.stack import NavStack
+
+    hw = settings.hardware
+    messages, now, close_source, kind = open_source(settings, source)
+    run = RunFolder(settings.run.runs_dir, "fly-live", settings)
+    run.event(0.0, "start", source=source, mission=mission_name, connection=hw.mavlink.connection)
+    ap = autopilot or MavlinkAutopilot(hw.mavlink, clock=time.time)
+    stack = NavStack(settings, estimator="full")
+    counts = {"imu": 0, "range": 0, "frames": 0, "frames_lost": 0, "ranges_from_autopilot": 0}
+    relay = PoseRelay(ap, hw.mavlink.rate_hz, now, hw.fly.max_pose_age_s)
+    mission: Any = None
+    ready_since: float | None = None
+    wall0 = time.monotonic()
+    lost = False
+    armed_ever = False
+    next_mission = next_ready_check = -math.inf
+    try:
+        ap.set_origin()
+        first_frame = True
+        for m in messages:
+            t = m.t
+            if isinstance(m, ImuSample):
+                stack.on_imu(m)
+                counts["imu"] += 1
+            elif isinstance(m, RangeSample):
+                if hw.fly.rangefinder != "autopilot":
+                    stack.on_range(m)
+                    counts["range"] += 1
+            elif isinstance(m, RgbdFrame):
+                out = stack.on_frame(m, np.eye(4) if first_frame else None)  # the world is the take-off pose
+                first_frame = False
+                lost = out.lost
+                counts["frames"] += 1
+                counts["frames_lost"] += int(lost)
+            elif isinstance(m, GroundTruth):
+                continue
+            if hw.fly.rangefinder == "autopilot":
+                for r in ap.drain_ranges():
+                    stack.on_range(r)
+                    counts["ranges_from_autopilot"] += 1
+            fused = stack.fusion.predict(max(t, stack.fusion.t)) if stack.fusion.initialised else None
+            relay.publish(None if lost else fused)  # a lost frame is never sent
+            if mission is None:
+                if t >= next_ready_check:
+                    next_ready_check = t + 0.2
+                    r = ap.readiness()
+                    if r.ready:
+                        ready_since = t
+                        mission = _make_mission(mission_name, stack, ap, settings)
+                        run.event(t, "ready")
+                        log.info("vehicle ready after %.1f s: starting the %s mission", time.monotonic() - wall0,
+                                 mission_name)
+                    elif time.monotonic() - wall0 > hw.mavlink.ready_timeout_s:
+                        raise AutopilotError(f"vehicle not ready to arm after {hw.mavlink.ready_timeout_s:.0f} s: "
+                                             f"{r.reason}")
+                continue
+            if t >= next_mission:
+                next_mission = t + 1.0 / hw.fly.mission_rate_hz
+                pos = None if fused is None else np.array(fused.position_m)
+                yaw = 0.0 if fused is None else float(fused.euler_rad[2])
+                mission.step(t - ready_since, pos, yaw, lost)  # the mission's clock starts when the vehicle is ready
+                armed_ever = armed_ever or ap.state().armed
+                if mission.phase.value == "done":
+                    break
+            if time.monotonic() - wall0 > hw.fly.max_time_s:
+                log.warning("fly: max time %.0f s reached: landing", hw.fly.max_time_s)
+                break
+        if ap.state().armed:  # the source ended or time is up: land (no more poses: the vehicle lands on its own)
+            log.info("source ended while armed: LAND")
+            ap.land()
+            ap.wait_disarmed()
+    finally:
+        relay.close()
+        close_source()
+        stack.close()
+        stats = ap.stats
+        if autopilot is None:
+            ap.close()
+    st = ap.state()
+    with open(run.path / "estimate.tum", "w") as fh:
+        for t_sent, T in relay.sent:
+            fh.write(tum_line(t_sent, T))
+    for e in getattr(ap, "event_log", []):
+        run.event(e.t, e.kind, detail=e.detail)
+    sent_times = list(stats.send_times)
+    summary = {
+        "run_dir": str(run.path),
+        "source": source,
+        "source_kind": kind,
+        "mission": mission_name,
+        "connection": hw.mavlink.connection,
+        "message": hw.mavlink.message,
+        "ready": mission is not None,
+        "phase": None if mission is None else mission.phase.value,
+        "armed_ever": armed_ever,
+        "landed": armed_ever and not st.armed,
+        **counts,
+        "poses_sent": stats.poses_sent,
+        "pose_rate_hz": round((len(sent_times) - 1) / (sent_times[-1] - sent_times[0]), 2)
+        if len(sent_times) > 1 and sent_times[-1] > sent_times[0] else 0.0,
+        "poses_lost_not_sent": stats.poses_lost_not_sent,
+        "poses_stale_not_sent": relay.stale,
+        "link_losses": stats.link_losses,
+        "reconnects": stats.reconnects,
+        "vision_losses": stats.vision_losses,
+        "wall_time_s": round(time.monotonic() - wall0, 3),
+    }
+    run.write_json("summary.json", summary)
+    run.close()
+    return summary
+
+
+def _make_mission(name: str, stack: Any, ap: Any, settings: Settings) -> Any:
+    mc = settings.mission
+    if name == "hover":
+        return HoverMission(ap, mc.takeoff_altitude_m, settings.hardware.fly.hover_s)
+    from skyscout.mission import Mission
+
+    p = stack.fusion.predict(stack.fusion.t) if stack.fusion.initialised else None
+    home = np.zeros(3) if p is None else np.array(p.position_m)
+    yaw = 0.0 if p is None else float(p.euler_rad[2])
+    return Mission(stack, ap, mc, home, yaw)
