@@ -30,14 +30,15 @@ class CampaignProgress:
         self._t0 = time.perf_counter()
         self._tty = sys.stderr.isatty() if tty is None else tty
         self._bar: Any = None
+        log.info("campaign: %d runs to do, %d already done", to_run, already_done)
         if self._tty and to_run:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
             self._bar = Progress(TextColumn("campaign"), BarColumn(), MofNCompleteColumn(),
-                                 TextColumn("{task.description}"), transient=False)
-            self._task = self._bar.add_task(self._text(), total=to_run)
+                                 TextColumn("{task.description}"), TextColumn("elapsed"), TimeElapsedColumn(),
+                                 transient=False)
+            self._task = self._bar.add_task(self._text(live=True), total=to_run)
             self._bar.start()
-        log.info("campaign: %d runs to do, %d already done", to_run, already_done)
 
     @property
     def left(self) -> int:
@@ -52,9 +53,10 @@ class CampaignProgress:
         finished = self.done + self.failed
         return None if finished == 0 else self.elapsed_s / finished * self.left
 
-    def _text(self) -> str:
-        return (f"done {self.done}  failed {self.failed}  left {self.left}  elapsed {_hms(self.elapsed_s)}  "
-                f"estimate {_hms(self.estimate_s())}")
+    def _text(self, live: bool = False) -> str:
+        """The counts; ``live``: for the bar, whose own column shows the elapsed time as it runs."""
+        elapsed = "" if live else f"  elapsed {_hms(self.elapsed_s)}"
+        return f"done {self.done}  failed {self.failed}  left {self.left}{elapsed}  estimate {_hms(self.estimate_s())}"
 
     def finished(self, result: dict[str, Any]) -> None:
         """Count one finished run (``status`` ok or failed)."""
@@ -63,7 +65,7 @@ class CampaignProgress:
         else:
             self.failed += 1
         if self._bar is not None:
-            self._bar.update(self._task, completed=self.done + self.failed, description=self._text())
+            self._bar.update(self._task, completed=self.done + self.failed, description=self._text(live=True))
             if result.get("status") != "ok":
                 self._bar.console.log(f"failed: {result.get('run_id')}: {result.get('error')}")
         else:
