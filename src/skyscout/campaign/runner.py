@@ -14,13 +14,15 @@ campaign loses at most the runs in flight.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import logging
 import multiprocessing
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -197,11 +199,28 @@ def run_dask(tasks: list[RunTask], scheduler: str, on_result: OnResult) -> None:
         client.close()
 
 
+@contextlib.contextmanager
+def _exclusive(out: Path) -> Iterator[None]:
+    """One campaign process per output folder (two would fly the same runs); released when it exits."""
+    with open(out / ".campaign.lock", "w") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise InputError(f"another campaign is running in {out}") from None
+        yield
+
+
 def run_campaign(spec: CampaignSpec, out: Path, *, workers: int | None = None, scheduler: str | None = None,
                  retry_failed: bool = False, report: bool = True, tty: bool | None = None) -> dict[str, Any]:
     """Run every missing run of ``spec`` into ``out``; write the report; return the aggregated numbers."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    with _exclusive(out):
+        return _run_campaign(spec, out, workers, scheduler, retry_failed, report, tty)
+
+
+def _run_campaign(spec: CampaignSpec, out: Path, workers: int | None, scheduler: str | None, retry_failed: bool,
+                  report: bool, tty: bool | None) -> dict[str, Any]:
     atomic_write(out / "spec.yaml", spec_to_yaml(spec))
     tasks = expand(spec, out)
     store = ResultStore(out)

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from skyscout import __version__
 from skyscout.config import Settings, load_settings
 
 log = logging.getLogger(__name__)
@@ -197,7 +198,7 @@ def execute(task: RunTask) -> dict[str, Any]:
         "params": task.param, "overrides": list(task.overrides), "spec_hash": task.spec_hash,
         "status": status, "error": error, "traceback": tb, "metrics": metrics, "run_dir": str(run_dir),
         "wall_s": round(time.perf_counter() - t0, 3), "started_utc": started, "finished_utc": _now(),
-        "host": socket.gethostname(), "pid": os.getpid(),
+        "host": socket.gethostname(), "pid": os.getpid(), "skyscout_version": __version__,
     })
 
 
