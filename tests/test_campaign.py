@@ -163,7 +163,7 @@ def test_killed_campaign_resumes_and_runs_only_the_missing_runs(tmp_path: Path) 
     first.communicate()
     done_before = {p.stem: p.stat().st_mtime_ns for p in results.glob("*.json")}
     assert 1 <= len(done_before) < 3
-    second = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    second = subprocess.run(cmd, check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert second.returncode == 0, second.stderr[-3000:]
     summary = json.loads(second.stdout)
     assert summary["runs"]["ran"] == 3 - len(done_before) and summary["runs"]["skipped"] == len(done_before)
@@ -201,7 +201,7 @@ def test_malformed_spec_names_the_bad_field(exp: dict[str, Any], field: str) -> 
 def test_malformed_spec_file_gives_one_line_and_exit_2(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("experiments:\n  - kind: height-test\n    test: 3\n    runs: -4\n")
-    r = subprocess.run([sys.executable, "-m", "skyscout.cli", "campaign", str(bad)], cwd=tmp_path,
+    r = subprocess.run([sys.executable, "-m", "skyscout.cli", "campaign", str(bad)], check=False, cwd=tmp_path,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "experiments[0].runs" in r.stderr and "Traceback" not in r.stderr
 

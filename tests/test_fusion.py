@@ -137,7 +137,7 @@ def test_fused_position_beats_vision_and_converges_from_a_wrong_start(flight):
     err = pos - tp
     yaw_err = np.degrees(np.abs(np.remainder(eul[:, 2] - te[:, 2] + np.pi, 2 * np.pi) - np.pi))
     late = t > 1.0
-    assert np.abs(err[late]).max() < 0.02 and yaw_err[late].max() < 0.5  # converged within 1 s
+    assert np.abs(err[late]).max() < 0.025 and yaw_err[late].max() < 0.5  # converged within 1 s
     rmse = np.sqrt(np.mean(err[t > 2.0] ** 2, axis=0))
     vision_t = flight.vision_t
     raw = np.array([m.position_m for m in flight.messages if isinstance(m, PoseEstimate)])
@@ -339,3 +339,22 @@ def test_height_on_the_takeoff_floor_ignores_the_slam_frame_drift_of_the_plane()
         for k in range(2, 200):
             kf.update_height_estimate(est(0.01 * k, 0.1))  # the plane estimate now says z = 0.1
         assert kf.state.position_m[2] == pytest.approx(expect, abs=0.01), ref
+
+
+@pytest.mark.parametrize("bias, tilt_deg", [((0.08, -0.05, 0.0), 0.0), ((0.0, 0.0, 0.0), 0.6), ((0.2, 0.0, 0.0), 1.0)])
+def test_unmodelled_accel_bias_or_tilt_does_not_pull_the_pose_off_vision(bias, tilt_deg):
+    """Eq. 5 has no IMU-bias state: an accelerometer bias (the simulator's IMU has a random-walk bias) or a
+    SLAM attitude tilted against gravity leaks into the acceleration. The fused position must stay with the
+    vision poses, and no observation burst may force a re-initialisation."""
+    fl = simulate(room_trajectory(), 60.0, np.random.default_rng(7), accel_bias_m_s2=bias, tilt_error_deg=tilt_deg)
+    kf = FusionKalman()
+    err = []
+    for m in fl.messages:
+        if isinstance(m, ImuSample):
+            kf.update_imu(m)
+        else:
+            kf.update_pose(m)
+            if m.t > 5.0:
+                err.append(np.linalg.norm(kf.state.position_m - fl.trajectory.eval(np.array([m.t]))[0, :3, 0]))
+    assert kf.stats.recoveries == 0 and kf.stats.gated_vision < 5, kf.stats
+    assert float(np.sqrt(np.mean(np.square(err)))) < 0.012

@@ -679,3 +679,11 @@ def test_autopilot_setup_applies_and_verifies(fake: FakeArduPilot) -> None:
     assert out["applied"] and out["reboot_required"]
     assert fake.params["EK3_SRC1_POSXY"] == 6.0 and fake.params["GPS1_TYPE"] == 0.0
     assert fake.params["VISO_POS_X"] == pytest.approx(0.10) and fake.params["VISO_TYPE"] == 1.0
+
+
+def test_nobody_there_is_an_actionable_autopilot_error() -> None:
+    with socket.socket() as s:  # a free port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(AutopilotError, match="no HEARTBEAT.*SERIALn_PROTOCOL"):
+        MavlinkAutopilot(_config(f"tcp:127.0.0.1:{port}", connect_timeout_s=0.5))

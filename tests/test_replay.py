@@ -247,3 +247,36 @@ def test_fly_replay_source_against_the_fake_autopilot(sim_bag, tmp_path: Path) -
         assert "armed" in (run / "events.jsonl").read_text()
     finally:
         fake.close()
+
+
+def test_fly_cli_explore_mission_over_replay(sim_bag, tmp_path: Path) -> None:
+    from test_mavlink import FakeArduPilot
+
+    from skyscout.cli import app
+
+    bag_dir = sim_bag[0]
+    fake = FakeArduPilot("tcp", prearm_delay_s=0.3, vision_timeout_s=0.6)
+    try:
+        sets = [f"run.runs_dir={tmp_path / 'runs'}", "hardware.fly.replay_speed=0.5", "hardware.mavlink.ready_timeout_s=5"]
+        args = ["fly", "--connect", fake.url, "--source", f"replay:{bag_dir}", "--mission", "explore", "--json"]
+        for s in sets:
+            args += ["--set", s]
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 0, res.output
+        out = json.loads(res.stdout.strip().splitlines()[-1])
+        assert out["mission"] == "explore" and out["ready"] and out["armed_ever"] and out["landed"]
+        assert out["phase"] in ("takeoff", "spin")  # the bag (2.5 s) ends during the mission: skyscout lands
+        assert fake.dropped_odometry == 0 and out["pose_rate_hz"] >= 30.0
+    finally:
+        fake.close()
+
+
+def test_fly_cli_rejects_unknown_sources_and_missions(tmp_path: Path) -> None:
+    from skyscout.cli import app
+
+    res = CliRunner().invoke(app, ["fly", "--source", "webcam", "--connect", "tcp:127.0.0.1:9"])
+    assert isinstance(res.exception, InputError) and "replay:BAG" in str(res.exception)
+    res = CliRunner().invoke(app, ["fly", "--source", "replay:/x", "--mission", "dance"])
+    assert isinstance(res.exception, InputError) and "explore" in str(res.exception)
+    res = CliRunner().invoke(app, ["fly", "--source", f"replay:{tmp_path / 'missing'}", "--connect", "tcp:127.0.0.1:9"])
+    assert isinstance(res.exception, InputError) and "no such bag" in str(res.exception)

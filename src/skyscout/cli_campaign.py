@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -15,13 +15,13 @@ def register(app: typer.Typer) -> None:
 
     @app.command("campaign")
     def campaign(
-        spec: Annotated[Optional[Path], typer.Argument(help="Campaign spec YAML (see docs/campaign.md).")] = None,
-        preset: Annotated[Optional[str], typer.Option("--preset", help="A built-in spec: 'dissertation'.")] = None,
-        workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512,
+        spec: Annotated[Path | None, typer.Argument(help="Campaign spec YAML (see docs/campaign.md).")] = None,
+        preset: Annotated[str | None, typer.Option("--preset", help="A built-in spec: 'dissertation'.")] = None,
+        workers: Annotated[int | None, typer.Option("--workers", min=1, max=512,
                                                        help="Local worker processes (default: the cores).")] = None,
-        scheduler: Annotated[Optional[str], typer.Option("--scheduler",
+        scheduler: Annotated[str | None, typer.Option("--scheduler",
                                                          help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
-        out: Annotated[Optional[Path], typer.Option("--out", help="Output folder (default: runs/campaign-NAME); "
+        out: Annotated[Path | None, typer.Option("--out", help="Output folder (default: runs/campaign-NAME); "
                                                     "the same folder again resumes.")] = None,
         retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Run failed runs again too.")] = False,
         as_json: Annotated[bool, typer.Option("--json", help="Print the aggregated numbers as one JSON object.")]

@@ -249,6 +249,7 @@ class MavlinkAutopilot:
         self._reset_counter = 0
         self._next_open = 0.0
         self._next_heartbeat = 0.0
+        self._open_error = ""
         if connect:
             self.connect()
 
@@ -263,16 +264,23 @@ class MavlinkAutopilot:
     def connect(self, timeout_s: float | None = None) -> None:
         """Open the link and wait for the vehicle's first HEARTBEAT."""
         if self._thread is None:
-            self._open()
+            try:
+                self._open()
+            except ConnectionError as exc:  # not there yet (booting): the I/O thread keeps trying
+                self._open_error = str(exc)
+                self._next_open = time.monotonic() + self.cfg.reconnect_interval_s
             self._thread = threading.Thread(target=self._io_loop, name="mavlink-io", daemon=True)
             self._thread.start()
         timeout = self.cfg.connect_timeout_s if timeout_s is None else timeout_s
         with self._cv:
-            if not self._cv.wait_for(lambda: self._link_up, timeout):
-                raise AutopilotError(
-                    f"no HEARTBEAT from system {self.cfg.target_system} on {self.url} within {timeout:.0f} s: "
-                    "check the cable/address, the baud rate (hardware.mavlink.baud) and that the flight "
-                    "controller streams MAVLink on that port (SERIALn_PROTOCOL=2)")
+            up = self._cv.wait_for(lambda: self._link_up, timeout)
+        if not up:
+            self.close()
+            why = f" (last error: {self._open_error})" if self._open_error else ""
+            raise AutopilotError(
+                f"no HEARTBEAT from system {self.cfg.target_system} on {self.url} within {timeout:.0f} s{why}: "
+                "check the cable/address, the baud rate (hardware.mavlink.baud) and that the flight "
+                "controller streams MAVLink on that port (SERIALn_PROTOCOL=2)")
 
     def close(self) -> None:
         """Stop the I/O thread and close the link (idempotent)."""
@@ -346,6 +354,7 @@ class MavlinkAutopilot:
                     self._open()
                     self.stats.reconnects += 1
                 except ConnectionError as exc:
+                    self._open_error = str(exc)
                     log.debug("MAVLink: reopen failed: %s", exc)
                     self._next_open = now + self.cfg.reconnect_interval_s
                     continue
@@ -353,23 +362,19 @@ class MavlinkAutopilot:
                 self._next_heartbeat = now + 1.0 / self.cfg.heartbeat_hz
                 self._send("heartbeat_send", mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0,
                            mav.MAV_STATE_ACTIVE)
+            conn = self._conn  # a failed send on another thread may close it meanwhile
+            if conn is None:
+                continue
             try:
-                msg = self._conn.recv_match(blocking=True, timeout=0.02)
+                msg = conn.recv_match(blocking=True, timeout=0.02)
+                while msg is not None:
+                    self._handle(msg)
+                    msg = conn.recv_msg()
             except (ConnectionError, OSError) as exc:
                 self._link_down(str(exc) or type(exc).__name__)
                 continue
             except Exception as exc:  # noqa: BLE001 - a parser error must not kill the link thread
                 log.debug("MAVLink: receive error: %s", exc)
-                msg = None
-            while msg is not None:
-                self._handle(msg)
-                try:
-                    msg = self._conn.recv_msg() if self._conn is not None else None
-                except (ConnectionError, OSError) as exc:
-                    self._link_down(str(exc) or type(exc).__name__)
-                    msg = None
-                except Exception:  # noqa: BLE001
-                    msg = None
             self._watchdogs(time.monotonic())
 
     def _watchdogs(self, now: float) -> None:
@@ -442,8 +447,8 @@ class MavlinkAutopilot:
                 log.log(level, "autopilot: %s", text)
                 self._push(AutopilotEvent(self.clock(), "statustext", text))
             elif kind == "DISTANCE_SENSOR":
-                if msg.orientation == mav.MAV_SENSOR_ROTATION_PITCH_270:  # downward
-                    arrival = self.clock()
+                arrival = self.clock()
+                if msg.orientation == mav.MAV_SENSOR_ROTATION_PITCH_270 and math.isfinite(arrival):  # downward
                     boot_s = 1e-3 * msg.time_boot_ms
                     off = arrival - boot_s
                     self._boot_offset_s = off if self._boot_offset_s is None else min(self._boot_offset_s, off)
@@ -555,22 +560,22 @@ class MavlinkAutopilot:
         deadline = start + timeout
         with self._cv:
             self._acks.pop(command, None)
-        confirmation = 0
+        confirmation, send = 0, True
         while True:
-            self._send("command_long_send", self.cfg.target_system, self.cfg.target_component, command,
-                       confirmation, *p)
+            if send:  # re-sent with confirmation + 1 after a second without an ACK (MAVLink command protocol)
+                self._send("command_long_send", self.cfg.target_system, self.cfg.target_component, command,
+                           confirmation, *p)
+                confirmation = min(confirmation + 1, 255)
             with self._cv:
                 got = self._cv.wait_for(lambda: command in self._acks,
                                         min(1.0, max(0.0, deadline - time.monotonic())))
-                if got:
-                    result, _ = self._acks.pop(command)
-                    if result == mav.MAV_RESULT_IN_PROGRESS:
-                        continue
-                    return result
+                result = self._acks.pop(command)[0] if got else None
+            if result is not None and result != mav.MAV_RESULT_IN_PROGRESS:
+                return result
+            send = result is None  # IN_PROGRESS: the final ACK follows, do not send again
             if time.monotonic() >= deadline:
                 raise AutopilotError(f"no COMMAND_ACK for {what or command} within {timeout:.1f} s: is the link up "
                                      f"({self.readiness().reason})?")
-            confirmation = min(confirmation + 1, 255)
 
     def _require(self, command: int, what: str, *params: float) -> None:
         since = time.monotonic()

@@ -150,8 +150,8 @@ def tables(agg: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]], s
                     ["test", "mode", "plane", "runs ok", "error [cm]", "diss.", "plane distance [cm]", "diss.",
                      "plane angle [deg]", "diss.", "ground plane update [ms]", "diss. [ms]", "height, rest [ms]",
                      "take-off max error [m]", "rejected samples", "crashed"],
-                    rows, "mean ± std over the runs (per-run mean absolute error; final plane vs the floor; "
-                          "per-run median compute times)."))
+                    rows, ("mean ± std over the runs (per-run mean absolute error; final plane vs the floor; "
+                          "per-run median compute times).")))
     rows = []
     for r in agg["table3"]:
         d = r["dissertation"]
@@ -165,8 +165,8 @@ def tables(agg: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]], s
                     ["scene", "estimator", "height block", "runs ok", "exploration time [s]", "diss. [s]",
                      "finished exploring", "complete (>= 95 %)", "diss.", "completeness", "similarity ψ [m]",
                      "crashes", "returned home"],
-                    rows, "exploration time over the runs that finished exploring; the dissertation never "
-                          "crashed."))
+                    rows, ("exploration time over the runs that finished exploring; the dissertation never "
+                          "crashed.")))
     rows = []
     for r in agg["table4"]:
         d = r["dissertation"]
@@ -202,8 +202,8 @@ def tables(agg: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]], s
                     rows, "mean ± std over the runs of each run's median."))
     if agg["failures"]:
         out.append(("Failed runs", ["run", "error"], [[f["run_id"], str(f["error"])] for f in agg["failures"]],
-                    "a failed run raised or timed out; its error is in OUT/results/<run>.json and its log in "
-                    "OUT/runs/<run>/run.log. Run again with --retry-failed to retry them."))
+                    ("a failed run raised or timed out; its error is in OUT/results/<run>.json and its log in "
+                    "OUT/runs/<run>/run.log. Run again with --retry-failed to retry them.")))
     return out
 
 
@@ -375,7 +375,7 @@ def write_report(out: Path, spec: CampaignSpec, results: list[dict[str, Any]], s
     tabs = tables(agg)
     figs = figures(out, spec, results, agg)
     runs = summary.get("runs", {})
-    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     head = (f"campaign {spec.name}: {runs.get('ok', 0)} runs ok, {runs.get('failed', 0)} failed of "
             f"{runs.get('total', 0)}; this invocation ran {runs.get('ran', 0)} in {summary.get('wall_s', 0):.0f} s "
             f"on {summary.get('executor', '?')}; written {stamp}")
@@ -393,8 +393,8 @@ def write_report(out: Path, spec: CampaignSpec, results: list[dict[str, Any]], s
         rel = path.relative_to(out).as_posix()
         md += [f"![{caption}]({rel})", "", f"_{caption}_", ""]
         b64 = base64.b64encode(path.read_bytes()).decode("ascii")
-        hx += [f"<figure><img alt=\"{html.escape(caption)}\" src=\"data:image/png;base64,{b64}\">"
-               f"<figcaption>{html.escape(caption)}</figcaption></figure>"]
+        hx += [(f"<figure><img alt=\"{html.escape(caption)}\" src=\"data:image/png;base64,{b64}\">"
+               f"<figcaption>{html.escape(caption)}</figcaption></figure>")]
     hx.append("</body></html>\n")
     atomic_write(out / "report.md", "\n".join(md) + "\n")
     atomic_write(out / "report.html", "\n".join(hx))

@@ -188,7 +188,7 @@ def run_dask(tasks: list[RunTask], scheduler: str, on_result: OnResult) -> None:
             task = futures[fut]
             try:
                 result = fut.result()
-            except Exception as exc:  # the worker died (KilledWorker) or the task was lost: the run failed
+            except Exception as exc:  # noqa: BLE001 - the worker died (KilledWorker) or the task was lost
                 result = _failed(task, f"{type(exc).__name__}: {exc}")
             on_result(result)
             fut.release()

@@ -70,7 +70,7 @@ def _height_test(task: RunTask, settings: Settings, run_dir: Path) -> dict[str, 
     np.savetxt(run_dir / "trace.csv",
                np.column_stack([run.t, run.height_est_m, run.height_true_m, run.range_m, run.accepted]),
                header="t height_est_m height_true_m range_m accepted", fmt="%.6f")
-    row.update(seed=task.seed, samples=int(len(run.t)), takeoff_end_t=run.takeoff_end_t, stats=run.stats,
+    row.update(seed=task.seed, samples=len(run.t), takeoff_end_t=run.takeoff_end_t, stats=run.stats,
                crashed=bool(run.crashed), run_dir=str(run_dir))
     return row
 
@@ -171,7 +171,7 @@ def _run_log(path: Path) -> Iterator[None]:
 
 
 def _now() -> str:
-    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
 
 
 def execute(task: RunTask) -> dict[str, Any]:
@@ -189,7 +189,7 @@ def execute(task: RunTask) -> dict[str, Any]:
                 metrics = KINDS[task.kind](task, settings, run_dir)
         except RunTimeout:
             status, error = "failed", f"timeout: over {task.timeout_s:g} s of wall time"
-        except Exception as exc:  # the run's failure is its result; the campaign goes on
+        except Exception as exc:  # noqa: BLE001 - the run's failure is its result; the campaign goes on
             status, error = "failed", f"{type(exc).__name__}: {exc}"
             tb = traceback.format_exc(limit=8)
             logging.getLogger("skyscout").error("run %s failed:\n%s", task.run_id, tb)

@@ -33,7 +33,10 @@ class FusionConfig(_Block):
     # plane (estimated in the SLAM frame, so it inherits that frame's drift) at the current (x, y)
     height_reference: Literal["takeoff_floor", "plane"] = "takeoff_floor"
     gyro_std_rad_s: float = Field(0.005, gt=0.0)  # white noise per IMU sample (body axes, isotropic)
-    accel_std_m_s2: float = Field(0.1, gt=0.0)  # white noise + vibration per IMU sample (isotropic)
+    # white noise + vibration + what eq. 5 has no state for: accelerometer bias (random walk) and gravity
+    # leaking through a SLAM attitude tilted against it. 0.1 (the white noise alone) let a 0.2 m/s^2 bias and
+    # a 1 deg tilt pull the pose metres off vision (tests/test_fusion.py); 1.0 keeps it within 1 cm
+    accel_std_m_s2: float = Field(1.0, gt=0.0)
     # "euler_rates": body rates -> Euler rates through the kinematic matrix at the estimated roll, pitch;
     # "small_angle": Euler rates = body rates (the matrix is the identity at level attitude)
     gyro_model: Literal["euler_rates", "small_angle"] = "euler_rates"

@@ -571,6 +571,7 @@ class FusionKalman:
             return ObservationStatus.ACCEPTED
         if self._gated("vision", t):
             self._reinit_pose(zv, rv, T, layout)
+            self._forget_motion()  # the model was wrong: let the vision poses re-estimate v and a
             self.stats.recoveries += 1
             return ObservationStatus.RECOVERED
         return ObservationStatus.GATED
@@ -591,6 +592,14 @@ class FusionKalman:
         self._P[_LIN, 1:, 1:] = np.einsum("ij,jkl->ikl", R2, blocks)
         self._reinit(layout, z, r)
         self._reset_counter += 1
+
+    def _forget_motion(self) -> None:
+        """Velocity and acceleration variances back to their initial values, their cross-covariances zero."""
+        c = self.config
+        for comp, std in ((1, c.initial_velocity_std_m_s), (2, c.initial_accel_std_m_s2)):
+            self._P[_LIN, comp, :] = 0.0
+            self._P[_LIN, :, comp] = 0.0
+            self._P[_LIN, comp, comp] = std**2
 
     def update_height(self, t: float, z_m: float, var_m2: float | None = None) -> ObservationStatus:
         """A world-frame z observation (eq. 11: H picks p_z only)."""

@@ -91,8 +91,14 @@ def simulate(
     accel_std_m_s2: float = 0.05,
     gravity_m_s2: float = 9.80665,
     t0: float = 0.0,
+    accel_bias_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    tilt_error_deg: float = 0.0,
 ) -> SyntheticFlight:
-    """IMU samples at ``imu_rate_hz`` and vision poses at ``vision_rate_hz`` over ``duration_s``."""
+    """IMU samples at ``imu_rate_hz`` and vision poses at ``vision_rate_hz`` over ``duration_s``.
+
+    ``accel_bias_m_s2``: a constant body-frame accelerometer bias; ``tilt_error_deg``: a constant roll error
+    of the vision attitude (a SLAM frame tilted against gravity) - the two errors eq. 5 has no state for.
+    """
     imu_t = t0 + np.arange(int(duration_s * imu_rate_hz)) / imu_rate_hz
     vis_t = t0 + np.arange(int(duration_s * vision_rate_hz)) / vision_rate_hz
     s = trajectory.eval(imu_t)
@@ -104,11 +110,12 @@ def simulate(
     a_g = s[2, :3].T + np.array([0.0, 0.0, gravity_m_s2])
     f = np.einsum("nji,nj->ni", R, a_g)  # R' (a + g z)
     omega += rng.normal(0.0, gyro_std_rad_s, omega.shape)
-    f += rng.normal(0.0, accel_std_m_s2, f.shape)
+    f += rng.normal(0.0, accel_std_m_s2, f.shape) + np.asarray(accel_bias_m_s2, dtype=np.float64)
     msgs: list = [(t, 1, ImuSample(float(t), omega[i], f[i])) for i, t in enumerate(imu_t)]
     sv = trajectory.eval(vis_t)
     Rv = euler_to_matrix(sv[0, 3], sv[0, 4], sv[0, 5])
     noise = np.radians(angle_std_deg) * rng.standard_normal((len(vis_t), 3))
+    noise[:, 0] += np.radians(tilt_error_deg)
     Rn = euler_to_matrix(noise[:, 0], noise[:, 1], noise[:, 2])
     pv = sv[0, :3].T + rng.normal(0.0, position_std_m, (len(vis_t), 3))
     T = make_T(Rv @ Rn, pv)

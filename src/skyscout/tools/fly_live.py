@@ -264,7 +264,7 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
     messages, now, close_source, kind = open_source(settings, source)
     run = RunFolder(settings.run.runs_dir, "fly-live", settings)
     run.event(0.0, "start", source=source, mission=mission_name, connection=hw.mavlink.connection)
-    ap = autopilot or MavlinkAutopilot(hw.mavlink, clock=time.time)
+    ap = autopilot or MavlinkAutopilot(hw.mavlink, clock=now)  # DISTANCE_SENSOR on the source's clock
     stack = NavStack(settings, estimator="full")
     counts = {"imu": 0, "range": 0, "frames": 0, "frames_lost": 0, "ranges_from_autopilot": 0}
     relay = PoseRelay(ap, hw.mavlink.rate_hz, now, hw.fly.max_pose_age_s)
