@@ -88,9 +88,10 @@ def aggregate(spec: CampaignSpec, results: list[dict[str, Any]]) -> dict[str, An
                            ("takeoff_max_error_m", "takeoff_max_error_m"))},
                        "rejected": sum(int(m.get("rejected") or 0) for m in ms),
                        "dissertation": DISSERTATION_TABLE2[exp.test]})
-            blocks.append({"experiment": exp.ident, "blocks": {
+            blocks.append({"experiment": exp.ident, "test": exp.test, "blocks": {
                 "ground plane": _stat([m.get("time_ground_ms") for m in ms]),
-                "height (rest)": _stat([m.get("time_height_ms") for m in ms])}})
+                "height (rest)": _stat([m.get("time_height_ms") for m in ms]),
+                "height sample (whole)": _stat([m.get("time_sample_ms") for m in ms])}})
             continue
         key = _scene_key(exp.scene)
         diss = DISSERTATION.get(key or "", {})
@@ -192,10 +193,15 @@ def tables(agg: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]], s
 
     rows = []
     for b in agg["block_ms"]:
+        anchors = dict(BLOCK_ANCHORS)
+        if b.get("test") is not None:  # the height block: DESIGN.md's <= 2 ms per rangefinder sample
+            ground_ms = 1000 * DISSERTATION_TABLE2[b["test"]]["time_ground_s"]
+            anchors.update({"ground plane": ("", f"{ground_ms:.0f} ms per update", None),
+                            "height sample (whole)": ("", NA, 2.0)})
         for name, s in b["blocks"].items():
-            anchor = BLOCK_ANCHORS.get(name)
+            anchor = anchors.get(name)
             rows.append([b["experiment"], name, pm(s, "{:.3f}"), str(s["n"]), anchor[1] if anchor else NA,
-                         f"<= {anchor[2]:g}" if anchor else NA])
+                         f"<= {anchor[2]:g}" if anchor and anchor[2] is not None else NA])
     if rows:
         out.append(("Compute time per block", ["experiment", "block", "per-run median [ms]", "runs",
                                                "dissertation", "target [ms]"],
