@@ -60,8 +60,9 @@ class FakeArduPilot:
     """A pymavlink ArduPilot Copter stand-in on 127.0.0.1 (TCP server, or UDP answering its last peer)."""
 
     def __init__(self, transport: str = "tcp", *, prearm_delay_s: float = 0.4, vision_timeout_s: float = 0.6,
-                 signing_key: bytes | None = None, speed_m_s: float = 2.0) -> None:
+                 signing_key: bytes | None = None, speed_m_s: float = 2.0, refuse_takeoff: bool = False) -> None:
         self.transport = transport
+        self.refuse_takeoff = refuse_takeoff
         self.prearm_delay_s, self.vision_timeout_s, self.speed = prearm_delay_s, vision_timeout_s, speed_m_s
         self.mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
         self.mav.robust_parsing = True
@@ -371,7 +372,10 @@ class FakeArduPilot:
                 self.armed = False
                 self._ack(c, m.MAV_RESULT_ACCEPTED)
         elif c == m.MAV_CMD_NAV_TAKEOFF:
-            if self.armed and self.mode == GUIDED:
+            if self.refuse_takeoff:
+                self._ack(c, m.MAV_RESULT_FAILED)
+                self._text(m.MAV_SEVERITY_WARNING, "Takeoff: throttle too low")
+            elif self.armed and self.mode == GUIDED:
                 self.target_ned = np.array([self.true_ned[0], self.true_ned[1], self.true_ned[2] - msg.param7])
                 self._ack(c, m.MAV_RESULT_ACCEPTED)
             else:

@@ -280,3 +280,22 @@ def test_fly_cli_rejects_unknown_sources_and_missions(tmp_path: Path) -> None:
     assert isinstance(res.exception, InputError) and "explore" in str(res.exception)
     res = CliRunner().invoke(app, ["fly", "--source", f"replay:{tmp_path / 'missing'}", "--connect", "tcp:127.0.0.1:9"])
     assert isinstance(res.exception, InputError) and "no such bag" in str(res.exception)
+
+
+def test_fly_stops_the_mission_and_lands_when_the_vehicle_refuses(sim_bag, tmp_path: Path) -> None:
+    """The vehicle refuses the take-off after arming: the runner records the refusal (with the vehicle's
+    reason), lands and reports instead of crashing out."""
+    from test_mavlink import FakeArduPilot
+
+    from skyscout.tools.fly_live import run_fly_live
+
+    fake = FakeArduPilot("tcp", prearm_delay_s=0.3, vision_timeout_s=0.6, refuse_takeoff=True)
+    try:
+        settings = _settings(tmp_path, f"hardware.mavlink.connection={fake.url}", "hardware.mavlink.ready_timeout_s=5",
+                             "hardware.fly.replay_speed=0.5")
+        result = run_fly_live(settings, f"replay:{sim_bag[0]}", "explore")
+        assert "take-off refused" in result["error"] and "throttle too low" in result["error"]
+        assert result["armed_ever"] and result["landed"] and not fake.armed
+        assert "mission_error" in (Path(result["run_dir"]) / "events.jsonl").read_text()
+    finally:
+        fake.close()

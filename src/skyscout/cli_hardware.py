@@ -87,5 +87,5 @@ def register(app: typer.Typer) -> None:
         settings = _with_connect(_settings(config, set_, None), connect)
         result = run_fly_live(settings, source, mission)
         _emit(result, as_json)
-        if not result.get("landed", False):
+        if not result.get("landed", False) or result.get("error"):
             raise typer.Exit(1)

@@ -273,6 +273,7 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
     wall0 = time.monotonic()
     lost = False
     armed_ever = False
+    error: str | None = None
     next_mission = next_ready_check = -math.inf
     try:
         ap.set_origin()
@@ -318,16 +319,24 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
                 next_mission = t + 1.0 / hw.fly.mission_rate_hz
                 pos = None if fused is None else np.array(fused.position_m)
                 yaw = 0.0 if fused is None else float(fused.euler_rad[2])
-                mission.step(t - ready_since, pos, yaw, lost)  # the mission's clock starts when the vehicle is ready
+                try:
+                    mission.step(t - ready_since, pos, yaw, lost)  # the mission's clock starts when ready
+                except AutopilotError as exc:  # a refused command mid-flight (e.g. the vehicle's own failsafe)
+                    armed_ever = armed_ever or ap.state().armed
+                    error = str(exc)
+                    log.error("mission stopped: %s", exc)
+                    run.event(t, "mission_error", detail=error)
+                    break
                 armed_ever = armed_ever or ap.state().armed
                 if mission.phase.value == "done":
                     break
             if time.monotonic() - wall0 > hw.fly.max_time_s:
                 log.warning("fly: max time %.0f s reached: landing", hw.fly.max_time_s)
                 break
-        if ap.state().armed:  # the source ended or time is up: land (no more poses: the vehicle lands on its own)
-            log.info("source ended while armed: LAND")
-            ap.land()
+        if ap.state().armed:  # the source ended, time is up or the mission stopped: land
+            log.info("mission over while armed: LAND")
+            if ap.mode_name not in ("LAND", "RTL"):
+                ap.land()
             ap.wait_disarmed()
     finally:
         relay.close()
@@ -354,6 +363,7 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
         "phase": None if mission is None else mission.phase.value,
         "armed_ever": armed_ever,
         "landed": armed_ever and not st.armed,
+        "error": error,
         **counts,
         "poses_sent": stats.poses_sent,
         "pose_rate_hz": round((len(sent_times) - 1) / (sent_times[-1] - sent_times[0]), 2)
