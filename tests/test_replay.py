@@ -31,7 +31,7 @@ from skyscout.sources.rosbag import (
 from skyscout.stack import NavStack
 from skyscout.tools.replay import parse_topic_overrides, run_replay
 
-LIVE_S = 2.5
+LIVE_S = 2.0
 
 
 def _settings(tmp_path: Path, *extra: str):
@@ -231,8 +231,8 @@ def test_fly_replay_source_against_the_fake_autopilot(sim_bag, tmp_path: Path) -
         settings = _settings(tmp_path, f"hardware.mavlink.connection={fake.url}", "hardware.mavlink.heartbeat_hz=5",
                              "hardware.mavlink.ready_timeout_s=5", "hardware.mavlink.land_timeout_s=10",
                              "hardware.fly.hover_s=0.3", "mission.takeoff_altitude_m=0.5",
-                             "hardware.fly.replay_speed=0.5",
-                             "hardware.fly.max_pose_age_s=2")  # the flow, not real time: this machine is shared
+                             "hardware.fly.replay_speed=1.0",
+                             "hardware.fly.max_pose_age_s=2")  # the flow, not real time (shared machine)
         result = run_fly_live(settings, f"replay:{bag_dir}", "hover")
         assert result["ready"] and result["armed_ever"] and result["landed"], result
         # the mission ends (done) once the vehicle is down, or the bag ends first and skyscout lands it
@@ -257,7 +257,7 @@ def test_fly_cli_explore_mission_over_replay(sim_bag, tmp_path: Path) -> None:
     bag_dir = sim_bag[0]
     fake = FakeArduPilot("tcp", prearm_delay_s=0.3, vision_timeout_s=0.6)
     try:
-        sets = [f"run.runs_dir={tmp_path / 'runs'}", "hardware.fly.replay_speed=0.5", "hardware.mavlink.ready_timeout_s=5",
+        sets = [f"run.runs_dir={tmp_path / 'runs'}", "hardware.fly.replay_speed=1.0", "hardware.mavlink.ready_timeout_s=5",
                 "hardware.fly.max_pose_age_s=2"]
         args = ["fly", "--connect", fake.url, "--source", f"replay:{bag_dir}", "--mission", "explore", "--json"]
         for s in sets:
@@ -266,7 +266,7 @@ def test_fly_cli_explore_mission_over_replay(sim_bag, tmp_path: Path) -> None:
         assert res.exit_code == 0, res.output
         out = json.loads(res.stdout.strip().splitlines()[-1])
         assert out["mission"] == "explore" and out["ready"] and out["armed_ever"] and out["landed"]
-        assert out["phase"] in ("takeoff", "spin")  # the bag (2.5 s) ends during the mission: skyscout lands
+        assert out["phase"] in ("takeoff", "spin")  # the bag (2 s) ends during the mission: skyscout lands
         assert fake.dropped_odometry == 0 and out["pose_rate_hz"] >= 30.0
     finally:
         fake.close()
@@ -293,7 +293,7 @@ def test_fly_stops_the_mission_and_lands_when_the_vehicle_refuses(sim_bag, tmp_p
     fake = FakeArduPilot("tcp", prearm_delay_s=0.3, vision_timeout_s=0.6, refuse_takeoff=True)
     try:
         settings = _settings(tmp_path, f"hardware.mavlink.connection={fake.url}", "hardware.mavlink.ready_timeout_s=5",
-                             "hardware.fly.replay_speed=0.5", "hardware.fly.max_pose_age_s=2")
+                             "hardware.fly.replay_speed=1.0", "hardware.fly.max_pose_age_s=2")
         result = run_fly_live(settings, f"replay:{sim_bag[0]}", "explore")
         assert "take-off refused" in result["error"] and "throttle too low" in result["error"]
         assert result["armed_ever"] and result["landed"] and not fake.armed

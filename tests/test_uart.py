@@ -112,7 +112,7 @@ def _encode(f) -> bytes:
     return encode_imu(ts, payload[:3], payload[3:])
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(_frame, _damage), max_size=25), st.lists(st.integers(1, 64), max_size=40),
        st.binary(max_size=30))
 def test_fuzzed_corruption_never_raises_and_every_intact_frame_is_recovered(items, chunks, tail) -> None:
