@@ -351,3 +351,24 @@ def test_pose_relay_sends_fresh_states_only() -> None:
         assert len(sink.poses) == n and relay.stale > stale0
     finally:
         relay.close()
+
+
+def test_live_streams_are_put_in_stamp_order() -> None:
+    from skyscout.tools.fly_live import reorder
+
+    # a camera frame arrives 30 ms after capture, IMU samples at once
+    arrivals = [ImuSample(1.000, [0, 0, 0], [0, 0, 9.81]), ImuSample(1.010, [0, 0, 0], [0, 0, 9.81]),
+                RangeSample(1.020, 1.0), ImuSample(1.030, [0, 0, 0], [0, 0, 9.81]),
+                RangeSample(1.005, 1.1),  # late
+                ImuSample(1.100, [0, 0, 0], [0, 0, 9.81])]
+    out = list(reorder(iter(arrivals), 0.05))
+    assert [m.t for m in out] == [1.000, 1.005, 1.010, 1.020, 1.030, 1.100]
+    consumed = []
+
+    def stream():
+        for m in arrivals + [ImuSample(1.2, [0, 0, 0], [0, 0, 9.81])]:
+            consumed.append(m.t)
+            yield m
+
+    first = next(reorder(stream(), 0.05))
+    assert first.t == 1.0 and consumed[-1] == 1.100  # released once a message 50 ms newer arrived

@@ -2,7 +2,7 @@
 
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
@@ -14,7 +14,8 @@ TopicsOpt = Annotated[Optional[list[str]], typer.Option(
                      "groundtruth_odom); repeatable.")]
 
 
-def _with_connect(settings, connect: str | None):
+def _with_connect(settings: Any, connect: str | None) -> Any:
+    """``settings`` with ``hardware.mavlink.connection`` replaced by ``--connect`` (when given)."""
     if connect is None:
         return settings
     hw = settings.hardware

@@ -17,6 +17,7 @@ the autopilot's DISTANCE_SENSOR), ``realsense:FILE.bag`` (the camera's recording
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import logging
 import math
 import queue
@@ -37,6 +38,7 @@ from skyscout.runs import RunFolder, tum_line
 log = logging.getLogger(__name__)
 
 REPLAY_PREFIX = "replay:"
+REORDER_WINDOW_S = 0.05  # live streams: longer than the camera's capture-to-arrival latency
 
 
 # --- sources ---------------------------------------------------------------------------------------
@@ -124,6 +126,18 @@ class PoseRelay:
         self._thread.join(timeout=2.0)
 
 
+def reorder(messages: Iterable[Message], window_s: float) -> Iterator[Message]:
+    """Messages of several live streams (camera, UART) in stamp order: each is held until one ``window_s``
+    newer has arrived (arrival order differs from capture order by the streams' latencies)."""
+    heap: list[tuple[float, int, Message]] = []
+    for k, m in enumerate(messages):
+        heapq.heappush(heap, (m.t, k, m))
+        while heap and heap[0][0] <= m.t - window_s:
+            yield heapq.heappop(heap)[2]
+    while heap:
+        yield heapq.heappop(heap)[2]
+
+
 class LiveSensors:
     """A live RealSense plus the microcontroller's UART, merged in arrival order (threads into one queue)."""
 
@@ -201,8 +215,8 @@ def open_source(settings: Settings, source: str) -> tuple[Iterable[Message], Cal
 
         bag = parse_spec(source)
         live = LiveSensors(settings, use_uart=fly.rangefinder == "uart" and bag is None, bag=bag)
-        if bag is None:
-            return live, time.time, live.close, "realsense"  # RealSense global time and UART: the host clock
+        if bag is None:  # RealSense global time and UART: the host clock; capture order within 50 ms
+            return reorder(live, REORDER_WINDOW_S), time.time, live.close, "realsense"
         pacer = Pacer(iter(live), fly.replay_speed)
         return pacer, pacer.now, live.close, "realsense"
     raise InputError(f"--source '{source}': expected 'realsense', 'realsense:FILE.bag' or 'replay:BAG'")
