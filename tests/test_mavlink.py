@@ -680,7 +680,9 @@ def test_autopilot_setup_applies_and_verifies(fake: FakeArduPilot) -> None:
     res = CliRunner().invoke(app, ["autopilot-setup", "--connect", fake.url, "--apply", "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout.strip().splitlines()[-1])
-    assert out["applied"] and out["reboot_required"]
+    assert out["applied"] and out["reboot_required"] and "EK3_SRC1_POSXY" in out["changed"]
+    rows = {r["name"]: r for r in out["parameters"]}
+    assert rows["EK3_SRC1_POSXY"]["previous"] == 3.0 and rows["EK3_SRC1_POSXY"]["current"] == 6.0
     assert fake.params["EK3_SRC1_POSXY"] == 6.0 and fake.params["GPS1_TYPE"] == 0.0
     assert fake.params["VISO_POS_X"] == pytest.approx(0.10) and fake.params["VISO_TYPE"] == 1.0
 

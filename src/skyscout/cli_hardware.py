@@ -44,10 +44,11 @@ def register(app: typer.Typer) -> None:
         if as_json:
             _emit(result, True)
             return
-        typer.echo(f"{'parameter':<16} {'wanted':>8} {'current':>8}  change  reboot  why")
+        typer.echo(f"{'parameter':<16} {'wanted':>8} {'vehicle':>8}  change  reboot  why")
         for r in result["parameters"]:
-            cur = "?" if r["current"] is None else f"{r['current']:g}"
-            typer.echo(f"{r['name']:<16} {r['value']:>8g} {cur:>8}  {'yes' if r['change'] else '-':<6}  "
+            prev = "?" if r["previous"] is None else f"{r['previous']:g}"
+            change = r["name"] in result["changed"] or (r["change"] and not result["applied"])
+            typer.echo(f"{r['name']:<16} {r['value']:>8g} {prev:>8}  {'yes' if change else '-':<6}  "
                        f"{'yes' if r['reboot'] else '-':<6}  {r['reason']}")
         typer.echo(f"applied: {result['applied']}  changed: {', '.join(result['changed']) or '-'}"
                    f"  reboot required: {result['reboot_required']}")

@@ -27,6 +27,7 @@ def run_autopilot_setup(config: MavlinkConfig, apply: bool = False) -> dict[str,
             except AutopilotError as exc:
                 log.warning("%s", exc)
                 current[p.name] = None
+        before = dict(current)
         if apply:
             for row in parameter_table(wanted, current):
                 if not row["change"]:
@@ -38,6 +39,8 @@ def run_autopilot_setup(config: MavlinkConfig, apply: bool = False) -> dict[str,
                 changed.append(row["name"])
                 log.info("set %s = %s", row["name"], row["value"])
     rows = parameter_table(wanted, current)
+    for r in rows:
+        r["previous"] = before.get(r["name"])
     reboot = any(p.reboot and p.name in changed for p in wanted)
     if reboot:
         log.warning("reboot the flight controller: %s take effect only after a reboot",
