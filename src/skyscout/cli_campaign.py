@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -37,7 +38,12 @@ def register(app: typer.Typer) -> None:
             raise InputError("give a spec file or --preset dissertation (one of them)")
         campaign_spec = builtin(preset) if preset else load_spec(spec)
         folder = out or Path("runs") / f"campaign-{campaign_spec.name}"
-        summary = run_campaign(campaign_spec, folder, workers=workers, scheduler=scheduler, retry_failed=retry_failed)
+        try:
+            summary = run_campaign(campaign_spec, folder, workers=workers, scheduler=scheduler,
+                                   retry_failed=retry_failed)
+        except KeyboardInterrupt:
+            typer.echo(f"aborted: the finished runs are kept in {folder}; the same command resumes", err=True)
+            sys.exit(130)  # not typer.Exit: skyscout.cli.main drops the code typer returns in non-standalone mode
         if as_json:
             typer.echo(json.dumps(summary))
         else:
@@ -51,4 +57,4 @@ def register(app: typer.Typer) -> None:
             typer.echo("")
             _emit({k: v for k, v in summary.items() if k != "tables"}, False)
         if summary["runs"]["failed"]:
-            raise typer.Exit(1)
+            sys.exit(1)  # some run failed (see the report); sys.exit for the reason above
