@@ -97,7 +97,9 @@ class AutopilotConfig(_Block):
     max_speed_m_s: float = Field(0.5, gt=0, le=10)  # WPNAV_SPEED-like horizontal limit
     max_climb_m_s: float = Field(0.5, gt=0, le=5)
     max_yaw_rate_deg_s: float = Field(45.0, gt=0, le=360)
-    vision_timeout_s: float = Field(1.0, gt=0, le=30)  # land after this long without vision
+    # land after this long without vision (ArduPilot's EKF falls back and lands after ~7 s; 3 s here, so
+    # a mission can hold through a short odometry loss and continue, mission.max_lost_s = 2 s)
+    vision_timeout_s: float = Field(3.0, gt=0, le=30)
     takeoff_speed_m_s: float = Field(0.5, gt=0, le=5)
     land_speed_m_s: float = Field(0.4, gt=0, le=5)
     waypoint_radius_m: float = Field(0.1, gt=0)

@@ -75,6 +75,7 @@ class Mission:
         self._route: np.ndarray | None = None  # sub-goals through known free space to the goal
         self._hold_until = -math.inf
         self._stops_this_goal = 0
+        self._after_stop = False  # a reactive stop's hold is running or just ended
         self._sub = 0
         self.routes_failed = 0
 
@@ -144,13 +145,18 @@ class Mission:
         stop = self.stack.stop
         if t < self._hold_until:
             return
+        if self._after_stop:  # the hold is over: plan first, the new target's first step decides
+            self._after_stop = False
+            stop.new_target()
+        elif stop.latched and not self._heading_towards_view(position_m, yaw_rad):
+            stop.new_target()  # the obstacle is ahead of the camera but the vehicle is not moving towards it
         if stop.latched:  # §4.5 reactive stop: hold, then a new target (a fresh route from here)
             self.counters.reactive_stops += 1
             self._stops_this_goal += 1
             self.ap.goto(position_m, yaw_rad)
             self._event(t, "reactive_stop", position_m=[round(float(v), 3) for v in position_m])
             self._hold_until = t + c.stop_hold_s
-            stop.new_target()
+            self._after_stop = True
             if self._goal is not None and self._stops_this_goal >= c.stops_per_goal:
                 self.selector.mark_unreachable(self._goal[:2])  # stopped again and again: give this one up
                 self.counters.unreachable += 1
@@ -176,6 +182,15 @@ class Mission:
                 return
         if self._goal is not None and t >= self._next_plan:
             self._drive(t, position_m)
+
+    def _heading_towards_view(self, position_m: np.ndarray, yaw_rad: float) -> bool:
+        """Does the last waypoint lie ahead of the camera (forward component > 2 cm)? A stop latched while
+        the vehicle holds or turns away would otherwise re-trigger every second in front of a wall."""
+        step = self.stack.last_vff
+        if step is None:
+            return True
+        d = step.waypoint_m[:2] - position_m[:2]
+        return float(d[0] * math.cos(yaw_rad) + d[1] * math.sin(yaw_rad)) > 0.02
 
     def _select(self, t: float, position_m: np.ndarray) -> None:
         fr = self.stack.detect_frontiers(position_m)

@@ -77,6 +77,7 @@ class NavStack:
         self.last_frontiers: FrontierResult | None = None  # the last WFD result (for logging)
         self.last_vff: VffStep | None = None  # the last planner step (for logging)
         self.last_vision: PoseEstimate | None = None  # the last SLAM pose sent to the fusion
+        self.lost = False  # the latest RGB-D frame gave no SLAM pose
         self._t = 0.0
         self._last_insert: tuple[float, np.ndarray] | None = None
         self.grid: OccupancyGrid2D | None = None
@@ -172,6 +173,7 @@ class NavStack:
                 self._insert_true(frame, T_world_body_true @ self.T_body_camera)
         with self._timed("stop"):
             stop = self.stop.update(frame)  # §4.5 reactive stop on the depth ahead
+        self.lost = lost
         return FrameOutput(vision, lost, stop)
 
     def _insert_true(self, frame: RgbdFrame, T_world_camera: np.ndarray) -> None:
@@ -189,8 +191,10 @@ class NavStack:
         self._last_insert = (frame.t, T_world_camera.copy())
 
     def pose_for_autopilot(self, t: float) -> PoseEstimate | None:
-        """The fused pose for the autopilot's external-navigation input (None before the first pose)."""
-        if self.estimator != "full" or not self.fusion.initialised:
+        """The fused pose for the autopilot's external-navigation input: None before the first pose and
+        while the SLAM's latest frame is lost (never a pose the odometry did not give; the autopilot coasts
+        and, after its own vision timeout, lands - as ``skyscout fly`` does on hardware)."""
+        if self.estimator != "full" or not self.fusion.initialised or self.lost:
             return None
         with self._timed("fusion"):
             return self.fusion.pose_estimate(max(t, self.fusion.t))

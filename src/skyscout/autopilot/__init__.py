@@ -14,8 +14,14 @@ def _sim_factory(**kwargs) -> Autopilot:
     return SimAutopilot(**kwargs)
 
 
+def _mavlink_factory(**kwargs) -> Autopilot:
+    from skyscout.autopilot.mavlink import MavlinkAutopilot
+
+    return MavlinkAutopilot(**kwargs)  # config=settings.hardware.mavlink
+
+
 #: name -> factory; a new autopilot is one file plus one line here
-AUTOPILOTS: dict[str, Callable[..., Autopilot]] = {"sim": _sim_factory}
+AUTOPILOTS: dict[str, Callable[..., Autopilot]] = {"sim": _sim_factory, "mavlink": _mavlink_factory}
 
 
 def create_autopilot(name: str, **kwargs) -> Autopilot:
