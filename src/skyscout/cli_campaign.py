@@ -12,7 +12,7 @@ import typer
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to the ``skyscout`` app."""
-    from skyscout.cli import _emit
+    from skyscout.cli import _emit, _settings
 
     @app.command("campaign")
     def campaign(
@@ -25,18 +25,23 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path | None, typer.Option("--out", help="Output folder (default: runs/campaign-NAME); "
                                                     "the same folder again resumes.")] = None,
         retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Run failed runs again too.")] = False,
+        set_: Annotated[list[str] | None, typer.Option("--set", help="Dotted override for every experiment, "
+                                                       "e.g. sim.camera.rate_hz=15.")] = None,
         as_json: Annotated[bool, typer.Option("--json", help="Print the aggregated numbers as one JSON object.")]
         = False,
     ) -> None:
         """The dissertation's experiment matrix (or a spec's sweep) in parallel; resumable; report.html/md."""
         from skyscout.campaign.runner import run_campaign
-        from skyscout.campaign.spec import load_spec
+        from skyscout.campaign.spec import load_spec, with_overrides
         from skyscout.campaign.spec import preset as builtin
         from skyscout.errors import InputError
 
         if (spec is None) == (preset is None):
             raise InputError("give a spec file or --preset dissertation (one of them)")
         campaign_spec = builtin(preset) if preset else load_spec(spec)
+        if set_:
+            _settings(None, set_, None)  # a bad key or value: ConfigError naming it, before anything runs
+            campaign_spec = with_overrides(campaign_spec, set_)
         folder = out or Path("runs") / f"campaign-{campaign_spec.name}"
         try:
             summary = run_campaign(campaign_spec, folder, workers=workers, scheduler=scheduler,

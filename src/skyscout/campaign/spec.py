@@ -192,6 +192,17 @@ def load_spec(path: Path) -> CampaignSpec:
     return parse_spec(tree, base=path.parent)
 
 
+def with_overrides(spec: CampaignSpec, items: list[str]) -> CampaignSpec:
+    """``spec`` with ``key=value`` overrides added to the campaign's (they win over the spec file's)."""
+    extra: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"override '{item}' must look like key=value")
+        key, value = item.split("=", 1)
+        extra[key.strip()] = yaml.safe_load(value) if value.strip() else value
+    return _check(spec.model_copy(update={"overrides": {**spec.overrides, **extra}}), None)
+
+
 def _safe_name(stem: str) -> str:
     out = "".join(c if c.isalnum() or c in "_.+-" else "-" for c in stem).lstrip("-_.+")
     return out or "campaign"
