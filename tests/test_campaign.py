@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from skyscout.campaign.runner import ResultStore, expand, run_campaign, seed_view
-from skyscout.campaign.spec import dissertation_preset, load_spec, parse_spec
+from skyscout.campaign.spec import dissertation_preset, load_spec, parse_spec, with_overrides
 from skyscout.errors import ConfigError
 
 SMALL_ROOM = {  # tests/test_mission.py's 5 x 4 m room with one crate
@@ -214,3 +214,13 @@ def test_dissertation_preset_is_the_issue_matrix() -> None:
     assert sorted(e.test for e in heights) == [1, 2, 3, 4, 5] and all(len(e.seed_list) == 30 for e in heights)
     explores = [(e.scene, e.estimator, e.use_height) for e in spec.experiments if e.kind == "explore"]
     assert explores == [("room", "full", True), ("lshape", "full", True), ("lshape", "full", False)]
+
+
+def test_campaign_wide_overrides_change_the_spec_hash_not_the_run_ids() -> None:
+    spec = parse_spec({"experiments": [{"kind": "height-test", "test": 3, "runs": 2, "seed": 1}]})
+    before, after = expand(spec, Path("out")), expand(with_overrides(spec, ["sim.camera.rate_hz=15"]), Path("out"))
+    assert [t.run_id for t in before] == [t.run_id for t in after]
+    assert all(a.spec_hash != b.spec_hash for a, b in zip(before, after))
+    assert all("sim.camera.rate_hz=15" in t.overrides for t in after)
+    with pytest.raises(ConfigError, match="overrides"):
+        with_overrides(spec, ["sim.camera.rate_hz=-1"])
