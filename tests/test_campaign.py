@@ -115,8 +115,8 @@ def test_a_run_that_raises_or_times_out_is_failed_with_its_error_and_the_rest_fi
     assert raised["status"] == "failed" and "SceneError" in raised["error"] and "cannot take off" in raised["error"]
     assert "cannot take off" in (out / "runs" / "raises--seed0007" / "run.log").read_text()
     timed = store.load("times-out--seed0003")
-    assert timed["status"] == "failed" and timed["error"].startswith("timeout")
-    assert 0.9 < timed["wall_s"] < 8.0  # stopped at its limit, not after the whole flight
+    assert timed["status"] == "failed" and timed["error"].startswith("timeout") and timed["metrics"] is None
+    assert not (out / "runs" / "times-out--seed0003" / "trace.csv").exists()  # stopped before the flight ended
     assert store.load(f"{H}--seed0002")["status"] == "ok"
 
 
