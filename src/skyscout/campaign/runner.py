@@ -134,6 +134,27 @@ def _kill_pool(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+                "NUMBA_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _threads_per_worker(n: int) -> Iterator[None]:
+    """Pool processes inherit the environment: cap each one's BLAS / OpenMP / Numba threads at ``n`` (as
+    Dask's nanny does) so that W workers do not each start a thread per core; a user's own setting wins."""
+    old = {k: os.environ.get(k) for k in _THREAD_VARS}
+    for k in _THREAD_VARS:
+        os.environ.setdefault(k, str(n))
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def run_local(tasks: list[RunTask], workers: int, on_result: OnResult) -> None:
     """Execute ``tasks`` in a local process pool; ``on_result`` gets each result as it arrives.
 
@@ -143,10 +164,12 @@ def run_local(tasks: list[RunTask], workers: int, on_result: OnResult) -> None:
     ctx = multiprocessing.get_context("spawn")  # no fork of a process with threads (progress bar, logging)
     while queue:
         retry: list[RunTask] = []
-        pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(queue))), mp_context=ctx,
-                                   initializer=init_pool_worker, initargs=(os.getpid(),))
+        n = max(1, min(workers, len(queue)))
+        pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=init_pool_worker,
+                                   initargs=(os.getpid(),))
         try:
-            futures: dict[Future, RunTask] = {pool.submit(execute, t): t for t in queue}
+            with _threads_per_worker(max(1, (os.cpu_count() or 1) // n)):  # processes start on submit
+                futures: dict[Future, RunTask] = {pool.submit(execute, t): t for t in queue}
             live = set(futures)
             while live:
                 finished, live = wait(live, return_when=FIRST_COMPLETED)
