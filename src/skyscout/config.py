@@ -136,6 +136,10 @@ class MissionConfig(_Block):
 
     takeoff_altitude_m: float = Field(1.0, ge=0.3, le=5.0)
     speed_m_s: float = Field(1.0, gt=0.0, le=5.0)  # the horizontal speed limit given to the autopilot
+    # the RGB-D rate during the mission (replaces sim.camera.rate_hz): 15 Hz (a D435 mode) halves rendering
+    # and SLAM, so a room mission runs about as fast as real time on this machine; the odometry tracks at
+    # 1 m/s and 45 deg/s either way (docs/mission.md has both rates measured)
+    camera_rate_hz: float = Field(15.0, gt=0.0, le=90.0)
     spin: bool = True  # the initial 360 deg turn to see the surroundings
     replan_period_s: float = Field(1.0, gt=0.0)  # 2-D map projection + frontier detection
     planner_rate_hz: float = Field(10.0, gt=0.0)  # VFF waypoints sent to the autopilot

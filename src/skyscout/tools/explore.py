@@ -88,8 +88,10 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     scene = load_scene(scene_name)
     mc = settings.mission
     check_takeoff(scene, mc.takeoff_altitude_m)
+    sim_cfg = settings.sim.model_copy(update={"camera": settings.sim.camera.model_copy(
+        update={"rate_hz": mc.camera_rate_hz})})  # the mission's camera rate (see MissionConfig)
     settings = settings.model_copy(update={"autopilot": settings.autopilot.model_copy(
-        update={"max_speed_m_s": mc.speed_m_s})})  # the documented speed limit of the mission
+        update={"max_speed_m_s": mc.speed_m_s}), "sim": sim_cfg})  # the documented speed limit of the mission
     run = RunFolder(settings.run.runs_dir, "explore", settings)
     run.event(0.0, "start", scene=scene.name, seed=settings.run.seed, estimator=estimator, height_block=use_height)
     stack = NavStack(settings, estimator=estimator, use_height=use_height)
@@ -228,7 +230,8 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
     mc, m = settings.mission, settings.slam.mapping
     z = mc.takeoff_altitude_m
     c = mission.counters
-    sim = {"similarity": None, "complete": False, "completeness": None}
+    sim = {"similarity": None, "complete": False, "completeness": None, "completeness_2vox": None,
+           "coverage_2d": None}
     if final_map.tree.size() > 0:
         from skyscout.slam.mapping import project_grid
 
@@ -236,7 +239,16 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
         cmp = compare_with_ground_truth(grid, occupancy_grid(scene, z, m.resolution_m))
         truth = observable_surface_voxels(scene, max(m.z_min_m, z - 0.5), z + 0.5, m.resolution_m)
         comp = completeness(final_map, truth, m.resolution_m)
-        sim = {"similarity": cmp.similarity.metres, "complete": comp.complete(0.95), "completeness": comp.ratio}
+        loose = completeness(final_map, truth, m.resolution_m, tolerance_m=2 * m.resolution_m)
+        from skyscout.metrics.maps import align_grid
+
+        gt_slice = occupancy_grid(scene, z, m.resolution_m)
+        inside = gt_slice.inside
+        seen = align_grid(grid, gt_slice).data[inside] != -1
+        sim = {"similarity": cmp.similarity.metres, "complete": comp.complete(0.95), "completeness": comp.ratio,
+               # beside the strict one-voxel figure: two voxels (a map 5-10 cm off by SLAM drift still counts),
+               # and the share of the interior's 2-D cells the final grid has observed (free or occupied)
+               "completeness_2vox": loose.ratio, "coverage_2d": float(seen.sum()) / max(int(inside.sum()), 1)}
     T = np.array(traj).reshape(-1, 17)
     flying = (T[:, 3] > 0.3) & np.isfinite(T[:, 5])
     rmse_cm = {"x": None, "y": None, "z": None}
@@ -262,6 +274,8 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
         "exploration_time_s": None if done is None or c.explore_started_s is None else done - c.explore_started_s,
         "complete": bool(sim["complete"]),
         "completeness": sim["completeness"],
+        "completeness_2vox": sim["completeness_2vox"],
+        "coverage_2d": sim["coverage_2d"],
         "similarity": sim["similarity"],
         "crashed": crash is not None,
         "crash_reason": None if crash is None else crash.reason,
