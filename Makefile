@@ -6,7 +6,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	.venv/bin/skyscout sim fly --scene room
+	.venv/bin/skyscout explore --scene room
 
 test: setup
 	.venv/bin/python -m pytest
