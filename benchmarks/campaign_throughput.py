@@ -48,7 +48,8 @@ def write_spec(folder: Path, runs: int) -> Path:
          "overrides": {"sim.physics_rate_hz": 100, "sim.imu.rate_hz": 100, "sim.camera.rate_hz": 20,
                        "sim.rangefinder.rate_hz": 20}},
         {"kind": "explore", "scene": "small.yaml", "estimator": "groundtruth", "runs": runs, "max_time_s": 5.0,
-         "mission_report": False, "overrides": {"sim.physics_rate_hz": 200, "sim.camera.rate_hz": 10}},
+         "mission_report": False, "overrides": {"sim.physics_rate_hz": 200, "sim.camera.rate_hz": 10,
+                                                   "mission.camera_rate_hz": 10}},
     ]}
     path = folder / "spec.yaml"
     path.write_text(yaml.safe_dump(spec))

@@ -33,7 +33,7 @@ NO_TAKEOFF = dict(SMALL_ROOM, name="no-takeoff", boxes=[{"centre": [1.45, 2.0, 1
 # short runs: a coarser physics step and slower sensors (the height course is still flown whole)
 SHORT_HEIGHT = {"sim.physics_rate_hz": 100, "sim.imu.rate_hz": 100, "sim.camera.rate_hz": 20,
                 "sim.rangefinder.rate_hz": 20}
-SHORT_EXPLORE = {"sim.physics_rate_hz": 200, "sim.camera.rate_hz": 10}
+SHORT_EXPLORE = {"sim.physics_rate_hz": 200, "sim.camera.rate_hz": 10, "mission.camera_rate_hz": 10}
 
 
 def _write_scenes(folder: Path) -> None:
