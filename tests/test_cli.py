@@ -103,3 +103,17 @@ def test_recorded_bag_reads_back_with_the_same_messages(tmp_path):
             assert a.status == b.status and a.range_m == pytest.approx(b.range_m, rel=1e-7)
         else:
             assert np.allclose(a.T_world_body, b.T_world_body, atol=1e-12)
+
+
+def test_a_crashed_flight_exits_1_with_its_summary(tmp_path):
+    """A flight into the wall: the summary says crashed and the exit code says so too (scripts check it)."""
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "skyscout.cli", "sim", "fly", "--scene", "room", "--waypoints",
+                        "-0.5,3.75,1", "--set", f"run.runs_dir={tmp_path}", "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1, r.stderr[-2000:]
+    s = json.loads(r.stdout)
+    assert s["crashed"] and "collision" in s["crash_reason"]

@@ -261,7 +261,7 @@ _register_subcommands()
 def main() -> None:
     """Entry point: known failures become one line on stderr and exit code 2."""
     try:
-        app(standalone_mode=False)
+        rv = app(standalone_mode=False)  # without standalone mode, typer.Exit(n) comes back as a return value
     except SkyscoutError as exc:
         typer.echo(f"skyscout: error: {exc}", err=True)
         sys.exit(2)
@@ -277,6 +277,8 @@ def main() -> None:
         else:
             typer.echo(f"skyscout: error: {exc}", err=True)
         sys.exit(getattr(exc, "exit_code", 2) or 2)
+    if isinstance(rv, int) and rv:
+        sys.exit(rv)
 
 
 if __name__ == "__main__":
