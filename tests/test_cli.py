@@ -117,3 +117,24 @@ def test_a_crashed_flight_exits_1_with_its_summary(tmp_path):
     assert r.returncode == 1, r.stderr[-2000:]
     s = json.loads(r.stdout)
     assert s["crashed"] and "collision" in s["crash_reason"]
+
+
+def test_run_folders_created_in_the_same_second_from_two_processes_do_not_collide(tmp_path):
+    """Two runs started at once (campaign workers, a user's two shells) each get their own folder."""
+    import datetime as dt
+    from concurrent.futures import ProcessPoolExecutor
+
+    now = dt.datetime(2026, 1, 1, 12, 0, 0, tzinfo=dt.timezone.utc)
+    with ProcessPoolExecutor(4) as pool:
+        paths = list(pool.map(_make_run_folder, [(tmp_path, now)] * 8))
+    assert len(set(paths)) == 8 and all(Path(p).is_dir() for p in paths)
+
+
+def _make_run_folder(args) -> str:
+    from skyscout.config import Settings
+    from skyscout.runs import RunFolder
+
+    runs_dir, now = args
+    run = RunFolder(runs_dir, "explore", Settings(), now=now)
+    run.close()
+    return str(run.path)

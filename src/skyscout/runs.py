@@ -59,10 +59,13 @@ class RunFolder:
         runs_dir.mkdir(parents=True, exist_ok=True)
         path = runs_dir / f"{name}-{stamp}"
         suffix = 1
-        while path.exists():
-            path = runs_dir / f"{name}-{stamp}-{suffix}"
-            suffix += 1
-        path.mkdir()
+        while True:  # mkdir is the atomic test: two runs started in the same second get -1, -2, ...
+            try:
+                path.mkdir()
+                break
+            except FileExistsError:
+                path = runs_dir / f"{name}-{stamp}-{suffix}"
+                suffix += 1
         self.path = path
         atomic_write(path / "config.yaml", settings_to_yaml(settings))
         self.groundtruth = AppendLog(path / "groundtruth.tum")
@@ -71,7 +74,7 @@ class RunFolder:
 
     def _link_latest(self, runs_dir: Path) -> None:
         link = runs_dir / "latest"
-        tmp = runs_dir / ".latest.tmp"
+        tmp = runs_dir / f".latest.{os.getpid()}.{self.path.name}.tmp"  # per process: runs may start together
         if tmp.is_symlink() or tmp.exists():
             tmp.unlink()
         tmp.symlink_to(self.path.name)
