@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Create .venv and install skyscout with its test tools; install Mesa EGL (headless rendering) when root.
+# Create .venv and install skyscout with its test tools; install Mesa EGL (headless rendering) and libusb when root.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DEB_PACKAGES="libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0"
+DEB_PACKAGES="libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libusb-1.0-0"  # EGL: headless rendering; libusb: pyrealsense2
 missing=""
 for p in $DEB_PACKAGES; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
