@@ -62,7 +62,9 @@ class LoopClosureConfig(_Block):
     # --- consistency with the map (the query node's current pose = odometry prior)
     check_prior: bool = True
     max_jump_m: float = Field(0.5, gt=0.0)  # allowed pose jump = max_jump_m + drift_ratio * path length
-    drift_ratio: float = Field(0.1, ge=0.0)
+    # 3 % of the path: 2-3x the odometry's measured drift (docs/odometry.md); 10 % let a rigidly consistent
+    # look-alike 1.4 m away through after ~10 m without a loop (a room mission, docs/mission.md)
+    drift_ratio: float = Field(0.03, ge=0.0)
     max_jump_deg: float = Field(15.0, gt=0.0)  # allowed rotation jump = max_jump_deg + drift_deg_per_m * path
     drift_deg_per_m: float = Field(2.0, ge=0.0)
     # --- loop-link information (GTSAM tangent order: rotation rad, then translation m)
