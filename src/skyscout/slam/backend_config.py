@@ -51,7 +51,8 @@ class LoopClosureConfig(_Block):
     # --- geometric verification: descriptor matches -> the odometry's PnP RANSAC (pnp.estimate_pose)
     match_max_hamming: int = Field(64, ge=1, le=256)
     match_ratio: float = Field(0.8, gt=0.0, le=1.0)  # best < ratio * second best (Lowe / Vis/CorNNDR)
-    min_inliers: int = Field(20, ge=4)  # Vis/MinInliers
+    # Vis/MinInliers (RTAB-Map: 20); 30: a 22-inlier loop near a wall moved a room mission 10 cm / 3.4 deg
+    min_inliers: int = Field(30, ge=4)
     min_inlier_ratio: float = Field(0.2, ge=0.0, le=1.0)  # inliers / matches
     max_point_error_m: float = Field(0.05, gt=0.0)  # 3-D check: |T p_query - p_candidate| of an inlier ...
     point_error_ratio: float = Field(0.02, ge=0.0)  # ... below max_point_error_m + ratio * depth
