@@ -18,16 +18,8 @@ from skyscout.campaign.runner import ResultStore, expand, run_campaign, seed_vie
 from skyscout.campaign.spec import dissertation_preset, load_spec, parse_spec, with_overrides
 from skyscout.errors import ConfigError
 
-SMALL_ROOM = {  # tests/test_mission.py's 5 x 4 m room with one crate
-    "name": "small-room",
-    "floor": {"size": [7.0, 6.0], "centre": [2.5, 2.0]},
-    "walls": [
-        {"start": [0.0, 0.0], "end": [5.0, 0.0]}, {"start": [5.0, 0.0], "end": [5.0, 4.0]},
-        {"start": [5.0, 4.0], "end": [0.0, 4.0]}, {"start": [0.0, 4.0], "end": [0.0, 0.0]},
-    ],
-    "boxes": [{"centre": [3.5, 1.0, 0.5], "size": [0.6, 0.6, 1.0]}],
-    "spawn": {"x": 1.2, "y": 2.0, "yaw_deg": 0.0},
-}
+from test_mission import SMALL_ROOM  # the 5 x 4 m room with one crate
+
 # a pillar 0.15 m from the spawn: run_explore raises SceneError (no room for the rotors on the climb)
 NO_TAKEOFF = dict(SMALL_ROOM, name="no-takeoff", boxes=[{"centre": [1.45, 2.0, 1.0], "size": [0.2, 1.0, 2.0]}])
 # short runs: a coarser physics step and slower sensors (the height course is still flown whole)

@@ -50,12 +50,8 @@ def _live_run(tmp_path: Path, settings) -> tuple[list[float], np.ndarray, list[b
 
     def on_messages(msgs, gt) -> None:
         for m in msgs:
-            if isinstance(m, ImuSample):
-                stack.on_imu(m)
-            elif isinstance(m, RangeSample):
-                stack.on_range(m)
-            elif isinstance(m, RgbdFrame):
-                out = stack.on_frame(m, None if gt is None else gt.T_world_body)
+            out = stack.on_message(m, None if gt is None else gt.T_world_body)
+            if out is not None:  # an RGB-D frame
                 pose = stack.pose_for_autopilot(m.t)
                 times.append(m.t)
                 lost.append(out.lost)

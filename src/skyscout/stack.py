@@ -117,6 +117,17 @@ class NavStack:
             self.timings.append((self._t, block, 1e3 * (time.perf_counter() - t0)))
 
     # ------------------------------------------------------------------ estimation side
+    def on_message(self, msg: object, T_world_body_true: np.ndarray | None = None) -> FrameOutput | None:
+        """Dispatch one sensor message in arrival order: IMU, rangefinder or RGB-D frame (its output);
+        other messages (ground truth, ...) are ignored. ``T_world_body_true`` as for ``on_frame``."""
+        if isinstance(msg, ImuSample):
+            self.on_imu(msg)
+        elif isinstance(msg, RangeSample):
+            self.on_range(msg)
+        elif isinstance(msg, RgbdFrame):
+            return self.on_frame(msg, T_world_body_true)
+        return None
+
     def on_imu(self, imu: ImuSample) -> None:
         self._t = imu.t
         if self.estimator != "full":

@@ -26,7 +26,7 @@ from skyscout.config import Settings
 from skyscout.errors import SceneError
 from skyscout.flight import SimFlight, groundtruth_vision
 from skyscout.geometry import matrix_to_euler, wrap_angle
-from skyscout.messages import GroundTruth, ImuSample, Message, PoseEstimate, RangeSample, RgbdFrame
+from skyscout.messages import GroundTruth, Message, PoseEstimate
 from skyscout.mission import Mission, Phase
 from skyscout.runs import RunFolder
 from skyscout.sim.groundtruth import distance_to_boxes, object_boxes, observable_surface_voxels, occupancy_grid
@@ -107,12 +107,8 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
 
     def on_messages(msgs: list[Message], gt: GroundTruth | None) -> None:
         for m in msgs:
-            if isinstance(m, ImuSample):
-                stack.on_imu(m)
-            elif isinstance(m, RangeSample):
-                stack.on_range(m)
-            elif isinstance(m, RgbdFrame):
-                out = stack.on_frame(m, None if gt is None else gt.T_world_body)
+            out = stack.on_message(m, None if gt is None else gt.T_world_body)
+            if out is not None:  # an RGB-D frame
                 state["lost"] = out.lost
                 if rr is not None and gt is not None:
                     rr.log_frame(m.t, m.rgb, m.depth_m, gt.T_world_body @ stack.T_body_camera, m.intrinsics)

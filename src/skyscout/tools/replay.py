@@ -26,7 +26,7 @@ import numpy as np
 
 from skyscout.config import Settings
 from skyscout.errors import InputError
-from skyscout.messages import GroundTruth, ImuSample, Message, PoseEstimate, RangeSample, RgbdFrame
+from skyscout.messages import GroundTruth, ImuSample, Message, PoseEstimate, RangeSample
 from skyscout.runs import RunFolder, tum_line
 
 log = logging.getLogger(__name__)
@@ -91,13 +91,8 @@ def feed_group(stack: Any, group: list[Message], log_: EstimateLog, first_frame_
     """One sensor step into the NavStack, in message order (the live runner's order, tools/explore.py)."""
     gt = next((m for m in group if isinstance(m, GroundTruth)), None)
     for m in group:
-        if isinstance(m, ImuSample):
-            stack.on_imu(m)
-        elif isinstance(m, RangeSample):
-            stack.on_range(m)
-        elif isinstance(m, RgbdFrame):
-            T_true = gt.T_world_body if gt is not None else first_frame_pose
-            out = stack.on_frame(m, T_true)
+        out = stack.on_message(m, gt.T_world_body if gt is not None else first_frame_pose)
+        if out is not None:  # an RGB-D frame
             log_.t.append(m.t)
             log_.lost.append(out.lost)
             log_.poses.append(stack.pose_for_autopilot(m.t))
