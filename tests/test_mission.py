@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
+from skyscout.errors import InputError
 from skyscout.geometry import R_BODY_OPTICAL, make_T
 from skyscout.planning.route import grid_route
 from skyscout.slam.grid2d import ProjectedGrid
@@ -109,6 +111,29 @@ def test_projected_grid_marks_the_wall_the_free_space_before_it_and_nothing_behi
     assert np.array_equal(again.grid().data, g.grid().data)
 
 
+def test_projected_grid_takes_only_points_within_grid_range() -> None:
+    """The wall is 2-2.4 m from the camera: with grid_range_m = 2.2 m its centre is mapped, its far
+    ends stay unknown (a place is explored once the vehicle came near enough), NaN rows are dropped."""
+    from skyscout.slam.config import MapConfig
+
+    T, cloud = _wall_cloud()
+    cloud = np.vstack([cloud, np.full((3, 3), np.nan)])
+    g = ProjectedGrid(MapConfig(grid_range_m=2.2))
+    used = g.insert_node(T, cloud)
+    r = np.linalg.norm(cloud[:-3], axis=1)
+    assert used == int((r <= 2.2).sum()) and 0 < used < len(cloud) - 3
+    grid = g.grid()
+
+    def state(x: float, y: float) -> int:
+        row, col = grid.index_of(np.array([x, y]))[0]
+        inside = 0 <= row < grid.data.shape[0] and 0 <= col < grid.data.shape[1]
+        return int(grid.data[row, col]) if inside else int(CellState.UNKNOWN)
+
+    assert state(2.02, 0.0) == CellState.OCCUPIED and state(2.02, 0.95) == CellState.UNKNOWN
+    with pytest.raises(InputError):
+        g.insert_node(T, cloud[:, :2])
+
+
 def _corridor_grid() -> OccupancyGrid2D:
     """6 x 4 m free room at 5 cm with a wall across x = 3 m, open only for 1.2 m at y in [2.6, 3.8]."""
     data = np.full((80, 120), CellState.FREE, np.int8)
@@ -194,3 +219,24 @@ def test_odometry_loss_holds_then_continues_or_lands_as_configured() -> None:
     assert m.counters.landed_on_loss == 1 and m.phase == Phase.LAND
     m, ap = _fly_loss("land", 0.5)
     assert m.counters.odometry_losses == 0 and m.phase == Phase.TAKEOFF and ("land",) not in ap.calls
+
+
+def test_a_reactive_stop_counts_only_when_the_waypoint_is_within_45_deg_of_the_camera_axis() -> None:
+    """A wall in the camera's corridor matters only if the vehicle is going there: not while it turns in
+    place or slides sideways past it (the stop is released instead of holding the vehicle again and again)."""
+    from types import SimpleNamespace
+
+    from skyscout.config import MissionConfig, Settings
+    from skyscout.mission import Mission
+
+    stack = SimpleNamespace(settings=Settings(), last_vff=None)
+    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), np.array([0.0, 0.0, 1.0]), 0.0)  # type: ignore[arg-type]
+    p = np.array([1.0, 1.0, 1.0])
+    assert mission._heading_towards_view(p, 0.0)  # no waypoint yet: be safe, count it
+    for bearing_deg, yaw_deg, ahead in [(0, 0, True), (40, 0, True), (-40, 0, True), (50, 0, False),
+                                        (90, 0, False), (180, 0, False), (170, 175, True), (0, 180, False)]:
+        b = math.radians(bearing_deg)
+        stack.last_vff = SimpleNamespace(waypoint_m=p + 0.4 * np.array([math.cos(b), math.sin(b), 0.0]))
+        assert mission._heading_towards_view(p, math.radians(yaw_deg)) is ahead, (bearing_deg, yaw_deg)
+    stack.last_vff = SimpleNamespace(waypoint_m=p + np.array([0.01, 0.0, 0.0]))  # holding: 1 cm is no motion
+    assert not mission._heading_towards_view(p, 0.0)

@@ -32,15 +32,17 @@ def box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> np.nd
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
-def fly(obstacles: np.ndarray, start, goal, config: VffConfig | None = None, max_steps: int = 600):
-    """Step the waypoint (a perfect position controller): path (K, 3), planner, last step."""
+def fly(obstacles: np.ndarray, start, goal, config: VffConfig | None = None, max_steps: int = 600,
+        follow: float = 1.0):
+    """Step the waypoint: path (K, 3), planner, last step. ``follow`` = 1 is a perfect position controller;
+    below 1 the vehicle covers only that share of the way to each waypoint per call (closed-loop lag)."""
     index = ObstacleIndex(obstacles)
     planner = VffPlanner(config, index)
     p = np.asarray(start, dtype=float)
     path = [p]
     for _ in range(max_steps):
         out = planner.step(p, goal)
-        p = out.waypoint_m
+        p = p + follow * (out.waypoint_m - p)
         path.append(p)
         if out.status in (VffStatus.REACHED, VffStatus.STUCK):
             break
@@ -112,6 +114,17 @@ def test_reaches_goal_in_free_space_in_straight_steps():
     assert math.isclose(out.yaw_rad, 0.0, abs_tol=1e-12)
 
 
+def test_slow_steady_flight_is_not_a_stall_but_a_trap_still_is():
+    # the vehicle covers 10 % of each 0.2 m step per call (~0.2 m/s at 10 Hz, as in the mission): the
+    # progress over the window is measured against the path actually flown, so this is no stall
+    path, planner, out = fly(np.zeros((0, 3)), START, GOAL, VffConfig(), max_steps=5000, follow=0.1)
+    assert out.status is VffStatus.REACHED and planner.stats.stalls == 0
+    # ... while the symmetric trap at the same lag is still detected and escaped
+    path, planner, out = fly(U_TRAP, START, GOAL, VffConfig(), max_steps=20000, follow=0.1)
+    assert planner.stats.stalls >= 1 and planner.stats.escapes >= 1 and out.status is VffStatus.REACHED
+    assert ObstacleIndex(U_TRAP).nearest_m(path).min() > VffConfig().vehicle_radius_m
+
+
 @pytest.mark.parametrize("name, obstacles", [("wall", WALL), ("u_trap", U_TRAP), ("pillar", PILLAR)])
 def test_gets_around_obstacles_without_collision(name, obstacles):
     cfg = VffConfig()
@@ -147,7 +160,13 @@ def test_turning_side_is_configurable():
 
 def test_corridor_is_flown_through_the_middle_without_stall():
     corridor = np.concatenate([box((0.5, -0.8, 0.0), (8.0, -0.7, 2.0)), box((0.5, 0.7, 0.0), (8.0, 0.8, 2.0))])
-    path, planner, out = fly(corridor, (0.0, 0.05, 1.0), (8.5, 0.0, 1.0))
+    path, planner, out = fly(corridor, (0.0, 0.05, 1.0), (8.5, 0.0, 1.0), VffConfig(step_m=0.2))
+    assert out.status is VffStatus.REACHED and planner.stats.stalls == 0
+    assert np.abs(path[:, 1]).max() <= 0.05 + 1e-9
+    # the default 0.4 m step: jumped to at once it zig-zags (+-13 cm, growing along the corridor: the
+    # discrete repulsion overshoots); a vehicle that covers half the way per call, as a real position loop
+    # does at 10 Hz, stays in the middle
+    path, planner, out = fly(corridor, (0.0, 0.05, 1.0), (8.5, 0.0, 1.0), max_steps=2000, follow=0.5)
     assert out.status is VffStatus.REACHED and planner.stats.stalls == 0
     assert np.abs(path[:, 1]).max() <= 0.05 + 1e-9
 

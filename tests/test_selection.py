@@ -92,6 +92,30 @@ def test_unreachable_frontiers_are_skipped_and_marked() -> None:
     assert sel.complete and "2 unreachable" in sel.reason
 
 
+def test_a_failed_goal_is_retried_after_the_fresh_ones_up_to_max_attempts() -> None:
+    sel = FrontierSelector((0.0, 0.0), config=ExploreConfig(max_attempts=2))
+    A, B, C = frontier(2.0, 0.0), frontier(4.0, 0.2), frontier(6.0, -0.3)
+    assert sel.select([A, B, C], (0.0, 0.0)).frontier is A  # type: ignore[union-attr]
+    sel.mark_failed((2.0, 0.0))  # e.g. timed out: not a visit, not counted as chosen
+    assert sel.chosen_centroids == [] and sel.attempts_failed((2.1, 0.0)) == 1
+    # the fresh frontiers come first even though A is nearer ...
+    assert sel.select([A, B, C], (0.5, 0.0)).frontier is B  # type: ignore[union-attr]
+    assert sel.select([A, B, C], (4.0, 0.2)).frontier is C  # type: ignore[union-attr]
+    # ... then A once more (its second and last attempt)
+    got = sel.select([A, B, C], (6.0, -0.3))
+    assert got is not None and got.frontier is A and got.reason.startswith("retry after 1 failed attempt")
+    sel.mark_failed((2.0, 0.0))
+    assert sel.select([A, B, C], (3.0, 0.0)) is None
+    assert sel.complete and "1 failed 2 times" in sel.reason and len(sel.failed_goals) == 2
+    # the dissertation's rule (one attempt): a failed goal is never tried again
+    once = FrontierSelector((0.0, 0.0), config=ExploreConfig(max_attempts=1))
+    assert once.select([A], (0.0, 0.0)).frontier is A  # type: ignore[union-attr]
+    once.mark_failed((2.0, 0.0))
+    assert once.select([A], (0.0, 0.0)) is None and once.complete
+    with pytest.raises(InputError):
+        once.mark_failed((math.inf, 0.0))
+
+
 def test_only_frontiers_near_the_last_goal_left() -> None:
     sel = FrontierSelector((0.0, 0.0), config=ExploreConfig(chosen_radius_m=0.2))
     A = frontier(2.0, 0.0)

@@ -41,7 +41,7 @@ class MissionCounters:
 
     goals: list[dict] = field(default_factory=list)  # chosen frontier goals
     waypoints: list[tuple[float, float, float, float, float, str]] = field(default_factory=list)
-    unreachable: int = 0
+    given_up: int = 0  # goals abandoned without reaching them (deferred for a retry, see FrontierSelector)
     goal_timeouts: int = 0
     reactive_stops: int = 0
     odometry_losses: int = 0  # losses longer than max_lost_s
@@ -158,39 +158,37 @@ class Mission:
             self._hold_until = t + c.stop_hold_s
             self._after_stop = True
             if self._goal is not None and self._stops_this_goal >= c.stops_per_goal:
-                self.selector.mark_unreachable(self._goal[:2])  # stopped again and again: give this one up
-                self.counters.unreachable += 1
-                self._goal = None
+                self._give_up(t, "reactive stops")  # stopped again and again: try the others first
             self._next_replan = t + c.stop_hold_s
             return
         reached = self._goal is not None and np.linalg.norm(position_m[:2] - self._goal[:2]) < c.goal_reached_m
         timed_out = self._goal is not None and t - self._goal_t > c.goal_timeout_s
         if timed_out:
             self.counters.goal_timeouts += 1
-            self.selector.mark_unreachable(self._goal[:2])
-        if t >= self._next_replan or reached or timed_out or self._goal is None:
+            self._give_up(t, "timeout")
+        if t >= self._next_replan or reached or self._goal is None:
             self._next_replan = t + c.replan_period_s
             self.stack.update_map(position_m)
-            if reached or timed_out or self._goal is None:
+            if reached or self._goal is None:
                 self._select(t, position_m)
                 if self.phase != Phase.EXPLORE:
                     return
             elif not self._plan_route(position_m):
-                self.selector.mark_unreachable(self._goal[:2])
-                self.counters.unreachable += 1
-                self._goal = None
+                self._give_up(t, "no route")
                 return
         if self._goal is not None and t >= self._next_plan:
             self._drive(t, position_m)
 
     def _heading_towards_view(self, position_m: np.ndarray, yaw_rad: float) -> bool:
-        """Does the last waypoint lie ahead of the camera (forward component > 2 cm)? A stop latched while
-        the vehicle holds or turns away would otherwise re-trigger every second in front of a wall."""
+        """Does the last waypoint lie ahead of the camera, within 45 deg of its axis (and > 2 cm ahead)? A
+        stop latched while the vehicle holds, turns in place or moves sideways past a wall would otherwise
+        re-trigger every second: the corridor it sees is not where it is going."""
         step = self.stack.last_vff
         if step is None:
             return True
         d = step.waypoint_m[:2] - position_m[:2]
-        return float(d[0] * math.cos(yaw_rad) + d[1] * math.sin(yaw_rad)) > 0.02
+        forward = float(d[0] * math.cos(yaw_rad) + d[1] * math.sin(yaw_rad))
+        return forward > 0.02 and forward > math.cos(math.radians(45.0)) * float(np.hypot(d[0], d[1]))
 
     def _select(self, t: float, position_m: np.ndarray) -> None:
         fr = self.stack.detect_frontiers(position_m)
@@ -217,9 +215,7 @@ class Mission:
         self._goal_t = t
         self._stops_this_goal = 0
         if not self._plan_route(position_m):
-            self.selector.mark_unreachable(self._goal[:2])
-            self.counters.unreachable += 1
-            self._goal = None
+            self._give_up(t, "no route")
             return
         self.counters.goals.append({"t": round(t, 3), "goal_xy": [round(v, 3) for v in sel.goal_xy_m],
                                     "quadrant": sel.quadrant, "outcome": self.selector.outcome.value,
@@ -261,9 +257,16 @@ class Mission:
         self.ap.goto(wp, step.yaw_rad)
         self.counters.waypoints.append((t, *wp, step.yaw_rad, step.status.value))
         if step.status.value == "stuck" and self.phase == Phase.EXPLORE:
-            self.selector.mark_unreachable(self._goal[:2])
-            self.counters.unreachable += 1
-            self._goal = None
+            self._give_up(t, "vff stuck")
+
+    def _give_up(self, t: float, why: str) -> None:
+        """Abandon the current goal: not a visit, so the selector defers it for a later retry."""
+        if self._goal is None:
+            return
+        self.selector.mark_failed(self._goal[:2])
+        self.counters.given_up += 1
+        self._event(t, "goal_given_up", goal_xy=[round(float(v), 3) for v in self._goal[:2]], why=why)
+        self._goal = None
 
     def _odometry_lost(self, t: float, lost: bool, position_m: np.ndarray, yaw_rad: float) -> bool:
         """§4.5: on a long odometry loss land where we are (dissertation) or hold and continue on recovery."""

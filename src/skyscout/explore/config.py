@@ -37,3 +37,7 @@ class ExploreConfig(ConfigBlock):
     chosen_radius_m: float = Field(1.0, ge=0.0)
     # a frontier whose goal point lies within this radius of a goal reported unreachable is skipped
     unreachable_radius_m: float = Field(0.5, ge=0.0)
+    # a goal the vehicle failed to reach (timeout, repeated reactive stops, no route, VFF stuck) is not
+    # evidence that the frontier is unreachable: it does not count as chosen and is tried again, after every
+    # fresh frontier, up to this many attempts in all (1 = never again, the dissertation's rule)
+    max_attempts: int = Field(3, ge=1)

@@ -24,8 +24,14 @@ Reachability: the caller may pass ``is_reachable(goal_xy) -> bool`` (the local p
 check, §4.5). It is asked lazily, nearest candidate first; a goal it refuses is marked unreachable, and
 every frontier whose goal lies within ``unreachable_radius_m`` of a marked goal is skipped from then on.
 
+Failed attempts (our addition): a goal the vehicle did not reach (``mark_failed``: timeout, repeated
+reactive stops, no route, VFF stuck) is not a visit, so its frontier is not counted as chosen; it is only
+deferred. Frontiers near a failed goal are candidates again once no fresh frontier is left in any quadrant,
+nearest first, until ``max_attempts`` attempts near that place have failed. Only the occupied-voxel check
+(``is_reachable``, §4.5) marks a goal unreachable for good.
+
 Exploration is complete (``Outcome.COMPLETE``) when no quadrant holds an unchosen, not-unreachable
-frontier. If the only such frontiers are within ``min_goal_distance_m`` of the last goal, ``select``
+frontier and no failed one has attempts left. If the only such frontiers are within ``min_goal_distance_m`` of the last goal, ``select``
 returns None with ``Outcome.ONLY_NEAR_LAST_GOAL`` (not complete: the caller may rescan or stop).
 """
 
@@ -102,6 +108,8 @@ class FrontierSelector:
         self.quadrant = 0
         self.chosen_centroids: list[tuple[float, float]] = []
         self.unreachable_goals: list[tuple[float, float]] = []
+        self.failed_goals: list[tuple[float, float]] = []  # one entry per failed attempt
+        self._n_unreachable = 0  # found by the last _pick (for the reason of a retry pass)
         self.last_goal_xy_m: tuple[float, float] | None = None
         self.history: list[Selection] = []
         self.outcome: Outcome | None = None
@@ -121,6 +129,24 @@ class FrontierSelector:
         xy = _check_position(goal_xy_m, "goal_xy_m")
         self.unreachable_goals.append((float(xy[0]), float(xy[1])))
 
+    def mark_failed(self, goal_xy_m: Any) -> None:
+        """The vehicle gave up on this goal without reaching it: its frontier is not counted as chosen (the
+        selection's centroid is forgotten) and is deferred until no fresh frontier is left (module doc)."""
+        xy = _check_position(goal_xy_m, "goal_xy_m")
+        goal = (float(xy[0]), float(xy[1]))
+        self.failed_goals.append(goal)
+        for sel in reversed(self.history):
+            if math.hypot(sel.goal_xy_m[0] - goal[0], sel.goal_xy_m[1] - goal[1]) < 1e-6:
+                c = sel.frontier.centroid_xy_m
+                if c in self.chosen_centroids:
+                    self.chosen_centroids.remove(c)
+                break
+
+    def attempts_failed(self, goal_xy_m: tuple[float, float]) -> int:
+        """Failed attempts within ``unreachable_radius_m`` of ``goal_xy_m``."""
+        r = self.config.unreachable_radius_m
+        return sum(1 for g in self.failed_goals if math.hypot(g[0] - goal_xy_m[0], g[1] - goal_xy_m[1]) <= r)
+
     def is_chosen(self, frontier: Frontier) -> bool:
         """Criterion (b): the frontier's centroid is within ``chosen_radius_m`` of a chosen centroid."""
         return _near(frontier.centroid_xy_m, self.chosen_centroids, self.config.chosen_radius_m)
@@ -139,8 +165,9 @@ class FrontierSelector:
             if not isinstance(f, Frontier):
                 raise InputError(f"frontiers must be Frontier records, got {type(f).__name__}")
         ref = np.asarray(self.last_goal_xy_m if self.last_goal_xy_m is not None else position)
-        n_chosen = n_unreachable = 0
+        n_chosen = n_unreachable = n_exhausted = 0
         candidates: list[tuple[int, float, int, Frontier, tuple[float, float]]] = []
+        deferred: list[tuple[int, float, int, Frontier, tuple[float, float]]] = []
         for i, f in enumerate(items):
             goal = self.goal_of(f)
             if self.is_chosen(f):
@@ -149,7 +176,34 @@ class FrontierSelector:
                 n_unreachable += 1
             else:
                 q = int(quadrant_of(goal, self.home_xy_m, self.home_yaw_rad)[0])
-                candidates.append((q, float(np.hypot(goal[0] - ref[0], goal[1] - ref[1])), i, f, goal))
+                item = (q, float(np.hypot(goal[0] - ref[0], goal[1] - ref[1])), i, f, goal)
+                failed = self.attempts_failed(goal)
+                if failed == 0:
+                    candidates.append(item)
+                elif failed < cfg.max_attempts:
+                    deferred.append(item)
+                else:
+                    n_exhausted += 1
+        sel = self._pick(candidates, is_reachable, len(items), n_chosen, n_unreachable, retry=False)
+        if sel is None and self.outcome is Outcome.COMPLETE and deferred:
+            sel = self._pick(deferred, is_reachable, len(items), n_chosen, self._n_unreachable,
+                             retry=True)
+        if sel is None:
+            self.reason += f", {n_exhausted} failed {cfg.max_attempts} times"
+            log.info("frontier selection: %s (%s)", self.outcome.value, self.reason)  # type: ignore[union-attr]
+        return sel
+
+    def _pick(
+        self,
+        candidates: list[tuple[int, float, int, Frontier, tuple[float, float]]],
+        is_reachable: Callable[[np.ndarray], bool] | None,
+        n_items: int,
+        n_chosen: int,
+        n_unreachable: int,
+        retry: bool,
+    ) -> Selection | None:
+        """Criteria (a) and (c) over ``candidates``; sets ``outcome`` / ``reason``."""
+        cfg = self.config
         n_near = 0
         passed: list[int] = []
         for k in range(4):
@@ -169,18 +223,19 @@ class FrontierSelector:
                 self.chosen_centroids.append(f.centroid_xy_m)
                 self.last_goal_xy_m = goal
                 self.outcome = Outcome.SELECTED
-                self.reason = (f"quadrant {q}: nearest eligible frontier to the last goal ({dist:.2f} m, size "
-                               f"{f.size}); passed over quadrants {passed}; skipped {n_chosen} chosen, "
+                again = f"retry after {self.attempts_failed(goal)} failed attempt(s): " if retry else ""
+                self.reason = (f"{again}quadrant {q}: nearest eligible frontier to the last goal ({dist:.2f} m, "
+                               f"size {f.size}); passed over quadrants {passed}; skipped {n_chosen} chosen, "
                                f"{n_unreachable} unreachable, {n_near} nearer than {cfg.min_goal_distance_m} m")
                 sel = Selection(f, goal, q, dist, self.reason)
                 self.history.append(sel)
                 return sel
             passed.append(q)
+        self._n_unreachable = n_unreachable
         self.outcome = Outcome.ONLY_NEAR_LAST_GOAL if n_near else Outcome.COMPLETE
-        self.reason = (f"no eligible frontier in any quadrant: {len(items)} frontiers, {n_chosen} chosen, "
+        self.reason = (f"no eligible frontier in any quadrant: {n_items} frontiers, {n_chosen} chosen, "
                        f"{n_unreachable} unreachable, {n_near} nearer than {cfg.min_goal_distance_m} m "
                        f"to the last goal")
-        log.info("frontier selection: %s (%s)", self.outcome.value, self.reason)
         return None
 
 

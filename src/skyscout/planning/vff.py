@@ -17,7 +17,9 @@ would come within the vehicle radius of a voxel (hard limit); yaw along the step
 
 Local minima (a wall square to the goal, a U-shaped trap, an obstacle exactly in line): a *stall* is
 |F| < stall_force k_a, a held waypoint, or a progress towards the goal over the last ``stall_window`` steps
-below ``stall_progress_ratio`` of the window's nominal path (stall_window * step). The escape is wall
+below ``stall_progress_ratio`` of the path the vehicle flew over that window (the positions passed to
+``step``: in closed loop the vehicle covers far less than one ``step_m`` per call, so the nominal path
+stall_window * step_m would call slow but steady flight a stall). The escape is wall
 following (a Bug2-like boundary walk): the step direction is the wall tangent t = sigma n_r x z_up on a
 turning side sigma chosen once per escape (the goal's side; a tie goes to the side with fewer voxels, then
 left), plus a radial term holding ``follow_distance_m`` to the nearest voxel. The vehicle leaves the wall
@@ -149,7 +151,7 @@ class VffPlanner:
     # --- state ----------------------------------------------------------------------------------
 
     def _reset_goal_state(self) -> None:
-        self._history: deque[float] = deque(maxlen=self.config.stall_window + 1)
+        self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=self.config.stall_window + 1)
         self._escaping = False
         self._stuck = False
         self._side = 1.0  # +1: turn left (wall on the right), -1: turn right
@@ -216,7 +218,7 @@ class VffPlanner:
         stalled = False
         if not self._escaping:
             waypoint, step = self._advance(p, forces.resultant, min(cfg.step_m, dist))
-            self._history.append(dist)
+            self._history.append((dist, p))
             stalled = self._stalled(forces, step)
             if stalled and cfg.escape == "wall_follow" and forces.n_obstacles > 0:
                 self._start_escape(p, g, near, forces, dist)
@@ -285,8 +287,12 @@ class VffPlanner:
             return True
         if len(self._history) <= cfg.stall_window:
             return False
-        progress = self._history[0] - self._history[-1]
-        return progress < cfg.stall_progress_ratio * cfg.stall_window * cfg.step_m
+        progress = self._history[0][0] - self._history[-1][0]
+        pts = np.array([h[1] for h in self._history])
+        path = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+        if path < cfg.min_step_m:  # commanded to move but not moving (pinned): no progress to speak of
+            return progress < cfg.min_step_m
+        return progress < cfg.stall_progress_ratio * path
 
     def _start_escape(self, p: np.ndarray, g: np.ndarray, near: np.ndarray, forces: VffForces,
                       dist: float) -> None:

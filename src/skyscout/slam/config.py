@@ -70,6 +70,10 @@ class MapConfig(_Block):
     pixel_stride: int = Field(4, ge=1, le=64)  # depth pixels taken every n rows/cols (Grid/DepthDecimation)
     min_range_m: float = Field(0.3, ge=0.0)  # depth below is invalid (sensor minimum)
     max_range_m: float = Field(4.0, gt=0.0)  # points farther (Euclidean) are dropped; rays are cut here
+    # the planner's 2-D grid (slam.grid2d, what the frontiers come from) takes only points this close to
+    # the camera: a place counts as explored once the vehicle has been near enough to map its surfaces
+    # densely, not when a 4 m ray has grazed it
+    grid_range_m: float = Field(3.0, gt=0.0)
     prob_hit: float = Field(0.7, gt=0.5, lt=1.0)  # OctoMap default
     prob_miss: float = Field(0.4, gt=0.0, lt=0.5)  # OctoMap default
     clamping_min: float = Field(0.1192, gt=0.0, lt=0.5)  # OctoMap default

@@ -106,7 +106,11 @@ class ProjectedGrid:
         T = np.asarray(T_world_camera, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InputError("T_world_camera must be a finite (4, 4) matrix")
-        pts = transform_points(T, cloud_camera)
+        cloud = np.asarray(cloud_camera, dtype=np.float64)
+        if cloud.ndim != 2 or cloud.shape[1] != 3:
+            raise InputError(f"cloud_camera must have shape (N, 3), got {cloud.shape}")
+        cloud = cloud[np.einsum("ij,ij->i", cloud, cloud) <= c.grid_range_m**2]  # NaN rows fail this too
+        pts = transform_points(T, cloud)
         pts = pts[np.all(np.isfinite(pts), axis=1) & (pts[:, 2] <= c.z_max_m)]  # above the band: not seen here
         if len(pts) == 0:
             return 0
