@@ -116,6 +116,60 @@ def test_a_failed_goal_is_retried_after_the_fresh_ones_up_to_max_attempts() -> N
         once.mark_failed((math.inf, 0.0))
 
 
+def line_frontier(x: float, y0: float, y1: float, res: float = 0.05) -> Frontier:
+    """A frontier of grid cells (origin 0, cell size ``res``) along x = const from y0 to y1, with its cells."""
+    col = int(math.floor(x / res))
+    rows = np.arange(int(math.floor(y0 / res)), int(math.floor(y1 / res)))
+    cells = np.stack([rows, np.full(len(rows), col)], axis=1).astype(np.int64)
+    cells.setflags(write=False)
+    xy = (cells[:, ::-1] + 0.5) * res
+    k = int(np.argmin(np.hypot(*(xy - xy.mean(axis=0)).T)))
+    c_xy = (float(xy[k, 0]), float(xy[k, 1]))
+    return Frontier(cells=cells, size=len(cells), centroid_xy_m=tuple(xy.mean(axis=0).tolist()),
+                    centroid_cell=(int(cells[k, 0]), int(cells[k, 1])), centroid_cell_xy_m=c_xy,
+                    nearest_cell=(int(cells[0, 0]), int(cells[0, 1])), nearest_xy_m=(float(xy[0, 0]), float(xy[0, 1])),
+                    resolution_m=res)
+
+
+def test_a_frontier_counts_as_chosen_only_while_it_is_made_of_the_same_cells() -> None:
+    first = line_frontier(3.0, 2.0, 3.0)
+    np.testing.assert_allclose(first.cells_xy_m()[0], (3.025, 2.025))
+    same = line_frontier(3.0, 2.0, 3.1)  # still unobserved (grown by two cells): the same frontier
+    pushed = line_frontier(3.5, 2.0, 3.0)  # the view pushed it 0.5 m on: a new frontier, centroid 0.5 m away
+    for overlap, pushed_is_chosen in ((0.5, False), (0.0, True)):
+        sel = FrontierSelector((0.0, 2.5), config=ExploreConfig(chosen_overlap=overlap))
+        assert sel.select([first], (0.0, 2.5)).frontier is first  # type: ignore[union-attr]
+        assert sel.is_chosen(same) and sel.is_chosen(first)
+        assert sel.is_chosen(pushed) is pushed_is_chosen
+    # hand-made records without cells fall back to the centroid distance
+    sel = FrontierSelector((0.0, 2.5))
+    sel.select([first], (0.0, 2.5))
+    assert sel.is_chosen(frontier(3.4, 2.5))
+    with pytest.raises(InputError):
+        frontier(1.0, 1.0).cells_xy_m()
+
+
+def test_an_unreachable_goal_point_falls_back_to_a_reachable_cell_of_the_same_frontier() -> None:
+    door = line_frontier(3.0, 2.0, 3.0)  # centroid cell (3.025, 2.525); reachable only for y < 2.3
+    asked: list[tuple[float, float]] = []
+
+    def reachable(goal: np.ndarray) -> bool:
+        asked.append((round(float(goal[0]), 3), round(float(goal[1]), 3)))
+        return bool(goal[1] < 2.3)
+
+    sel = FrontierSelector((0.0, 2.5))
+    got = sel.select([door], (0.0, 2.5), reachable)
+    assert got is not None and got.goal_xy_m[1] < 2.3 and sel.unreachable_goals == []
+    assert asked[0] == (3.025, 2.525) and len(asked) <= 1 + ExploreConfig().alternative_goals
+    ys = [y for _, y in asked]
+    assert all(abs(a - b) >= 0.25 - 1e-9 for i, a in enumerate(ys) for b in ys[i + 1:])  # spread out
+    # with no alternatives (or none reachable) the frontier is marked unreachable, as before
+    for cfg, test in ((ExploreConfig(alternative_goals=0), reachable), (ExploreConfig(), lambda g: False)):
+        sel = FrontierSelector((0.0, 2.5), config=cfg)
+        assert sel.select([door], (0.0, 2.5), test) is None
+        assert sel.complete and sel.unreachable_goals == [door.centroid_cell_xy_m]
+
+
 def test_only_frontiers_near_the_last_goal_left() -> None:
     sel = FrontierSelector((0.0, 0.0), config=ExploreConfig(chosen_radius_m=0.2))
     A = frontier(2.0, 0.0)

@@ -35,8 +35,17 @@ class ExploreConfig(ConfigBlock):
     # criterion (b): a frontier whose centroid lies within this radius of an already chosen frontier's
     # centroid counts as chosen
     chosen_radius_m: float = Field(1.0, ge=0.0)
+    # ... and, when the frontiers carry their cells, shares at least this fraction of its cells (within one
+    # cell) with that chosen frontier: it is the same frontier, still unobserved. A frontier the vehicle has
+    # looked at is made of new cells even when its centroid moved less than chosen_radius_m (an arc seen from
+    # its middle); 0 = the centroid distance alone
+    chosen_overlap: float = Field(0.5, ge=0.0, le=1.0)
     # a frontier whose goal point lies within this radius of a goal reported unreachable is skipped
     unreachable_radius_m: float = Field(0.5, ge=0.0)
+    # a goal point the reachability check refuses: other cells of the same frontier, this far apart and
+    # nearest first, are asked (up to alternative_goals) before the frontier is given up (0 = never)
+    alternative_goals: int = Field(8, ge=0)
+    alternative_spacing_m: float = Field(0.25, gt=0.0)
     # a goal the vehicle failed to reach (timeout, repeated reactive stops, no route, VFF stuck) is not
     # evidence that the frontier is unreachable: it does not count as chosen and is tried again, after every
     # fresh frontier, up to this many attempts in all (1 = never again, the dissertation's rule)

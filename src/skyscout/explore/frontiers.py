@@ -105,6 +105,14 @@ class Frontier:
     centroid_cell_xy_m: tuple[float, float]
     nearest_cell: tuple[int, int]
     nearest_xy_m: tuple[float, float]
+    resolution_m: float = 0.0  # the grid's cell size; 0 for a hand-made record without a grid
+
+    def cells_xy_m(self) -> np.ndarray:
+        """(K, 2) world x, y of the cell centres (needs ``resolution_m`` > 0)."""
+        if not self.resolution_m > 0:
+            raise InputError("this frontier has no resolution_m: its cells have no world position")
+        offset = (self.cells[:, ::-1] - np.array(self.centroid_cell[::-1])) * self.resolution_m
+        return np.asarray(self.centroid_cell_xy_m) + offset  # type: ignore[no-any-return]
 
 
 @dataclass(frozen=True, eq=False)
@@ -398,7 +406,7 @@ def _records(idx: np.ndarray, group: np.ndarray, grid: OccupancyGrid2D, xy: np.n
     i_c, i_n = i_c[perm], i_n[perm]
     out = [
         Frontier(cells=cells[s:e], size=k, centroid_xy_m=(x, y), centroid_cell=(rc, cc), centroid_cell_xy_m=(xc, yc),
-                 nearest_cell=(rn, cn), nearest_xy_m=(xn, yn))
+                 nearest_cell=(rn, cn), nearest_xy_m=(xn, yn), resolution_m=res)
         for s, e, k, x, y, rc, cc, xc, yc, rn, cn, xn, yn in zip(
             starts[perm].tolist(), (starts + sizes)[perm].tolist(), sizes[perm].tolist(), mean_x[perm].tolist(),
             mean_y[perm].tolist(), rows[i_c].tolist(), cols[i_c].tolist(), cx[i_c].tolist(), cy[i_c].tolist(),

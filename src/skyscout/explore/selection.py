@@ -15,7 +15,10 @@
     from the one faced at take-off, that contains frontiers. A frontier belongs to the quadrant of its
     goal point.
 (b) At most once. The centroids of chosen frontiers are remembered; a frontier whose centroid lies within
-    ``chosen_radius_m`` of one of them counts as chosen and is never chosen again.
+    ``chosen_radius_m`` of one of them counts as chosen and is never chosen again. When frontiers carry
+    their cells (``Frontier.resolution_m`` > 0), it must also share ``chosen_overlap`` of its cells with
+    that chosen frontier: the same frontier, still unobserved, rather than a new one that the vehicle's
+    view has pushed less than ``chosen_radius_m`` further.
 (c) Nearest. In the current quadrant the frontier whose goal point is nearest the last goal sent (the
     current position before the first goal) is chosen, provided it is at least ``min_goal_distance_m``
     from that goal; nearer ones are not eligible in this call.
@@ -45,6 +48,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from skyscout.errors import InputError
 from skyscout.explore.config import ExploreConfig
@@ -107,6 +111,7 @@ class FrontierSelector:
         self.home_yaw_rad = float(home_yaw_rad)
         self.quadrant = 0
         self.chosen_centroids: list[tuple[float, float]] = []
+        self._chosen_cells: list[cKDTree | None] = []  # beside chosen_centroids: the chosen frontier's cells
         self.unreachable_goals: list[tuple[float, float]] = []
         self.failed_goals: list[tuple[float, float]] = []  # one entry per failed attempt
         self._n_unreachable = 0  # found by the last _pick (for the reason of a retry pass)
@@ -139,7 +144,8 @@ class FrontierSelector:
             if math.hypot(sel.goal_xy_m[0] - goal[0], sel.goal_xy_m[1] - goal[1]) < 1e-6:
                 c = sel.frontier.centroid_xy_m
                 if c in self.chosen_centroids:
-                    self.chosen_centroids.remove(c)
+                    k = self.chosen_centroids.index(c)
+                    del self.chosen_centroids[k], self._chosen_cells[k]
                 break
 
     def attempts_failed(self, goal_xy_m: tuple[float, float]) -> int:
@@ -148,8 +154,52 @@ class FrontierSelector:
         return sum(1 for g in self.failed_goals if math.hypot(g[0] - goal_xy_m[0], g[1] - goal_xy_m[1]) <= r)
 
     def is_chosen(self, frontier: Frontier) -> bool:
-        """Criterion (b): the frontier's centroid is within ``chosen_radius_m`` of a chosen centroid."""
-        return _near(frontier.centroid_xy_m, self.chosen_centroids, self.config.chosen_radius_m)
+        """Criterion (b): the frontier's centroid is within ``chosen_radius_m`` of a chosen centroid (and,
+        with cells on both sides, ``chosen_overlap`` of its cells lie within one cell of that one's)."""
+        cfg = self.config
+        if not self.chosen_centroids:
+            return False
+        c = np.asarray(self.chosen_centroids)
+        near = np.hypot(c[:, 0] - frontier.centroid_xy_m[0], c[:, 1] - frontier.centroid_xy_m[1]) <= cfg.chosen_radius_m
+        for k in np.flatnonzero(near):
+            tree = self._chosen_cells[k]
+            if cfg.chosen_overlap <= 0 or tree is None or not frontier.resolution_m > 0:
+                return True
+            d, _ = tree.query(frontier.cells_xy_m(), distance_upper_bound=1.01 * math.sqrt(2) * frontier.resolution_m)
+            if np.isfinite(d).mean() >= cfg.chosen_overlap:
+                return True
+        return False
+
+    def _reachable_goal(self, frontier: Frontier, goal: tuple[float, float],
+                        is_reachable: Callable[[np.ndarray], bool]) -> tuple[float, float] | None:
+        """``goal`` if reachable, else the frontier cell nearest to it that is (cells ``alternative_spacing_m``
+        apart, at most ``alternative_goals`` asked), else None. A doorway's centroid cell often lies next to
+        its frame: the frontier is still reachable through its middle."""
+        if bool(is_reachable(np.array(goal))):
+            return goal
+        cfg = self.config
+        if cfg.alternative_goals == 0 or not frontier.resolution_m > 0:
+            return None
+        xy = frontier.cells_xy_m()
+        order = np.argsort(np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1]), kind="stable")
+        asked: list[np.ndarray] = []
+        for i in order:
+            p = xy[i]
+            if np.hypot(p[0] - goal[0], p[1] - goal[1]) < cfg.alternative_spacing_m:
+                continue
+            if any(np.hypot(*(p - q)) < cfg.alternative_spacing_m for q in asked):
+                continue
+            asked.append(p)
+            if bool(is_reachable(p.copy())):
+                log.debug("frontier goal (%.2f, %.2f) unreachable: its cell (%.2f, %.2f) is used", *goal, *p)
+                return float(p[0]), float(p[1])
+            if len(asked) >= cfg.alternative_goals:
+                break
+        return None
+
+    def _remember(self, frontier: Frontier) -> None:
+        self.chosen_centroids.append(frontier.centroid_xy_m)
+        self._chosen_cells.append(cKDTree(frontier.cells_xy_m()) if frontier.resolution_m > 0 else None)
 
     def select(
         self,
@@ -212,15 +262,18 @@ class FrontierSelector:
             eligible = [c for c in in_q if c[1] >= cfg.min_goal_distance_m]
             n_near += len(in_q) - len(eligible)
             for _, dist, _, f, goal in eligible:
-                if is_reachable is not None and not bool(is_reachable(np.array(goal))):
-                    self.unreachable_goals.append(goal)
-                    n_unreachable += 1
-                    log.debug("frontier goal (%.2f, %.2f) unreachable: marked", *goal)
-                    continue
+                if is_reachable is not None:
+                    reachable = self._reachable_goal(f, goal, is_reachable)
+                    if reachable is None:
+                        self.unreachable_goals.append(goal)
+                        n_unreachable += 1
+                        log.debug("frontier goal (%.2f, %.2f) unreachable: marked", *goal)
+                        continue
+                    goal = reachable
                 if q != self.quadrant:
                     log.info("exploration moves clockwise to quadrant %d (passed over %s)", q, passed)
                 self.quadrant = q
-                self.chosen_centroids.append(f.centroid_xy_m)
+                self._remember(f)
                 self.last_goal_xy_m = goal
                 self.outcome = Outcome.SELECTED
                 again = f"retry after {self.attempts_failed(goal)} failed attempt(s): " if retry else ""

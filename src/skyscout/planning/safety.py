@@ -57,7 +57,7 @@ class ReactiveStop:
     def new_target(self) -> None:
         """A new target was given: release the latch (the next frame decides afresh)."""
         if self._latched:
-            log.info("reactive stop released by a new target")
+            log.debug("reactive stop released by a new target")
         self._latched = False
 
     def update(self, frame: RgbdFrame) -> StopDecision:
