@@ -115,7 +115,7 @@ def test_reaches_goal_in_free_space_in_straight_steps():
 
 
 def test_slow_steady_flight_is_not_a_stall_but_a_trap_still_is():
-    # the vehicle covers 10 % of each 0.2 m step per call (~0.2 m/s at 10 Hz, as in the mission): the
+    # the vehicle covers 10 % of each step per call (a lagging position loop, as in the mission): the
     # progress over the window is measured against the path actually flown, so this is no stall
     path, planner, out = fly(np.zeros((0, 3)), START, GOAL, VffConfig(), max_steps=5000, follow=0.1)
     assert out.status is VffStatus.REACHED and planner.stats.stalls == 0
@@ -163,7 +163,7 @@ def test_corridor_is_flown_through_the_middle_without_stall():
     path, planner, out = fly(corridor, (0.0, 0.05, 1.0), (8.5, 0.0, 1.0), VffConfig(step_m=0.2))
     assert out.status is VffStatus.REACHED and planner.stats.stalls == 0
     assert np.abs(path[:, 1]).max() <= 0.05 + 1e-9
-    # the default 0.4 m step: jumped to at once it zig-zags (+-13 cm, growing along the corridor: the
+    # the default 0.5 m step: jumped to at once it zig-zags (+-20 cm, growing along the corridor: the
     # discrete repulsion overshoots); a vehicle that covers half the way per call, as a real position loop
     # does at 10 Hz, stays in the middle
     path, planner, out = fly(corridor, (0.0, 0.05, 1.0), (8.5, 0.0, 1.0), max_steps=2000, follow=0.5)

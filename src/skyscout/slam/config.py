@@ -22,11 +22,11 @@ class OdometryConfig(_Block):
     gftt_min_distance_px: float = Field(7.0, ge=1.0)  # GFTT/MinDistance
     gftt_block_size: int = Field(3, ge=3, le=31)
     min_depth_m: float = Field(0.3, ge=0.0)
-    # Vis/MaxDepth (0 = inf in RTAB-Map): 8 m, the D435's (and the simulated camera's) range. Far features pin
-    # the rotation; the 3-D error growing as z^2 is weighted by the depth sigma. 4 m lost track in a turn of
-    # the L-shape mission and left a 0.3-0.5 deg yaw bias in the room (docs/mission.md); redkitchen's Kinect
-    # depth ends near 4 m, so its ATE is the same either way
-    max_depth_m: float = Field(8.0, gt=0.0)
+    # Vis/MaxDepth (0 = inf in RTAB-Map). 6 m: far features pin the rotation, but the simulated D435's depth
+    # sigma (z^2 law) reaches 13 cm there and 24 cm at 8 m. 60 s room survey at 15 Hz, seeds 0 / 1: ATE
+    # 2.4 / 2.5 cm at 4 m, 1.3 / 1.8 at 6 m, 2.5 / 5.3 at 8 m; at 4 m an L-shape mission lost track in a turn.
+    # Redkitchen's Kinect depth ends near 4 m: its ATE is the same (docs/mission.md)
+    max_depth_m: float = Field(6.0, gt=0.0)
     subpixel: bool = True  # cv2.cornerSubPix on the GFTT corners
     depth_edge_ratio: float = Field(0.03, gt=0.0)  # reject corners where the 3x3 depth range > ratio * depth ...
     depth_edge_quadratic: float = Field(0.0, ge=0.0)  # ... + quadratic * depth^2 (stereo noise grows as z^2)
