@@ -135,3 +135,17 @@ def test_config_refuses_unknown_and_out_of_range_keys() -> None:
         OdometryConfig(max_featurez=100)
     with pytest.raises(ValidationError):
         OdometryConfig(min_inliers=2)
+
+
+def test_depth_noise_models_give_the_documented_sigmas() -> None:
+    """The depth residuals are scaled by the sensor's noise: Kinect (Nguyen et al. 2012) or active stereo."""
+    from skyscout.slam.pnp import depth_sigma_m
+
+    K = CameraIntrinsics(width=640, height=480, fx=433.0, fy=433.0, cx=320.0, cy=240.0)
+    z = np.array([0.4, 1.0, 4.0])
+    np.testing.assert_allclose(depth_sigma_m(z, K, OdometryConfig()), 1.2e-3 + 1.9e-3 * (z - 0.4) ** 2)
+    stereo = depth_sigma_m(z, K, OdometryConfig(depth_noise="stereo"))
+    np.testing.assert_allclose(stereo, np.maximum(z**2 * 0.08 / (433.0 * 0.05), 1e-3))
+    assert stereo[2] == pytest.approx(0.0591, abs=1e-4)  # D435 at 4 m: 5.9 cm, 2.3x the Kinect's 2.6 cm
+    with pytest.raises(ValueError):
+        OdometryConfig(depth_noise="sonar")

@@ -51,6 +51,12 @@ class OdometryConfig(_Block):
     ba_max_nfev: int = Field(10, ge=1, le=200)
     ba_huber_px: float = Field(2.0, gt=0.0)  # Huber threshold of the BA and of the RGB-D pose refinement
     ba_depth_weight: float = Field(1.0, ge=0.0)  # weight of the depth residual (in units of its sigma)
+    # the depth noise model that scales the depth residuals of the refinement and the BA: "kinect" =
+    # 1.2 mm + 1.9 mm (z - 0.4)^2 (Nguyen et al. 2012, the 7-Scenes / TUM sensors); "stereo" = an active
+    # stereo camera like the D435, z^2 * stereo_subpixel / (f_y * stereo_baseline_m), 2.3x the Kinect's at 4 m
+    depth_noise: Literal["kinect", "stereo"] = "kinect"
+    stereo_baseline_m: float = Field(0.050, gt=0.0)
+    stereo_subpixel: float = Field(0.08, gt=0.0)
 
     # --- quality / loss (Vis/MinInliers); a lost frame yields no pose
     min_inliers: int = Field(20, ge=4)

@@ -31,7 +31,7 @@ from skyscout.geometry import invert_T, make_T
 from skyscout.messages import CameraIntrinsics, PoseEstimate, RgbdFrame
 from skyscout.slam.config import OdometryConfig
 from skyscout.slam.features import FeatureExtractor, Features, hamming
-from skyscout.slam.pnp import estimate_pose, rotation_deg, rvec_tvec
+from skyscout.slam.pnp import depth_sigma_m, estimate_pose, rotation_deg, rvec_tvec
 
 log = logging.getLogger(__name__)
 
@@ -302,8 +302,8 @@ class RgbdOdometry:
         """Local bundle adjustment (§4.1.1, Figure 13 "local bundle adjustment"; RTAB-Map OdomF2M/BundleAdjustment).
 
         Jointly refines the poses of the last ``ba_keyframes`` key frames plus the current frame and the map
-        points they observe, minimising reprojection errors (px) and depth errors (scaled by the Kinect
-        depth noise sigma(z) = 1.2 mm + 1.9 mm (z - 0.4 m)^2, Nguyen et al. 2012) under a Huber loss; the
+        points they observe, minimising reprojection errors (px) and depth errors (scaled by the depth
+        noise sigma(z), ``pnp.depth_sigma_m``: the Kinect's or a stereo camera's) under a Huber loss; the
         oldest key frame of the window is held fixed (gauge). scipy ``least_squares`` (trf) with an analytic
         sparse Jacobian. Updates the map points and key-frame poses in place; returns the refined current pose.
         """
@@ -334,7 +334,7 @@ class RgbdOdometry:
         x0 = np.concatenate([
             np.concatenate([rvec_tvec(T_cw0[k])[0].ravel(), T_cw0[k, :3, 3]]) for k in range(1, n_pose)
         ] + [self.map.xyz_w[pts_rows].ravel()])
-        sigma = 1.2e-3 + 1.9e-3 * (z - 0.4) ** 2
+        sigma = depth_sigma_m(z, K, c)
         fx, fy, cx, cy = K.fx, K.fy, K.cx, K.cy
         free = pose_idx > 0
         col_pose = 6 * (pose_idx[free] - 1)

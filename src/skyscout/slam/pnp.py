@@ -92,16 +92,25 @@ def estimate_pose(
     return PnpResult(invert_T(T_cw), inl)
 
 
+def depth_sigma_m(z_m: np.ndarray, K: CameraIntrinsics, config: OdometryConfig) -> np.ndarray:
+    """(n,) depth noise sigma, m, of depths ``z_m`` (n,) under ``config.depth_noise`` ("kinect": Nguyen et
+    al. 2012; "stereo": z^2 * subpixel / (f_y * baseline), floored at 1 mm)."""
+    z = np.asarray(z_m, dtype=np.float64)
+    if config.depth_noise == "stereo":
+        return np.maximum(z**2 * config.stereo_subpixel / (K.fy * config.stereo_baseline_m), 1e-3)
+    return 1.2e-3 + 1.9e-3 * (z - 0.4) ** 2  # type: ignore[no-any-return]
+
+
 def refine_rgbd(T_cw: np.ndarray, Pw: np.ndarray, uv: np.ndarray, z_obs: np.ndarray, K: CameraIntrinsics,
                 config: OdometryConfig, iterations: int = 5) -> np.ndarray:
     """Gauss-Newton on the pose T_camera_world with reprojection (px) and depth residuals.
 
     Pw (n, 3) map points, uv (n, 2) their pixels, z_obs (n,) the frame's measured depth; the depth residual
-    is divided by the Kinect noise sigma(z) (Nguyen et al. 2012) and weighted ``refine_depth_weight``;
+    is divided by the depth noise sigma(z) (``depth_sigma_m``) and weighted ``refine_depth_weight``;
     Huber weights at ``ba_huber_px``; left perturbation T <- Exp(delta) T, delta = (omega, v).
     """
     c = config
-    w_d = c.refine_depth_weight / (1.2e-3 + 1.9e-3 * (z_obs - 0.4) ** 2)
+    w_d = c.refine_depth_weight / depth_sigma_m(z_obs, K, c)
     fx, fy = K.fx, K.fy
     for _ in range(iterations):
         Pc = Pw @ T_cw[:3, :3].T + T_cw[:3, 3]
