@@ -230,7 +230,8 @@ def test_a_reactive_stop_counts_only_when_the_waypoint_is_within_45_deg_of_the_c
     from skyscout.mission import Mission
 
     stack = SimpleNamespace(settings=Settings(), last_vff=None)
-    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), np.array([0.0, 0.0, 1.0]), 0.0)  # type: ignore[arg-type]
+    home = np.array([0.0, 0.0, 1.0])
+    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), home, 0.0)  # type: ignore[arg-type]
     p = np.array([1.0, 1.0, 1.0])
     assert mission._heading_towards_view(p, 0.0)  # no waypoint yet: be safe, count it
     for bearing_deg, yaw_deg, ahead in [(0, 0, True), (40, 0, True), (-40, 0, True), (50, 0, False),

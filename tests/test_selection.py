@@ -163,6 +163,17 @@ def test_an_unreachable_goal_point_falls_back_to_a_reachable_cell_of_the_same_fr
     assert asked[0] == (3.025, 2.525) and len(asked) <= 1 + ExploreConfig().alternative_goals
     ys = [y for _, y in asked]
     assert all(abs(a - b) >= 0.25 - 1e-9 for i, a in enumerate(ys) for b in ys[i + 1:])  # spread out
+    # a fallback cell that failed max_attempts times is not offered again (a longer door: the fallback lies
+    # 0.75 m from the centroid cell, so its failures do not count against the centroid goal itself)
+    long_door = line_frontier(3.0, 2.0, 4.0)
+    sel = FrontierSelector((0.0, 3.0))
+    got = sel.select([long_door], (0.0, 3.0), reachable)
+    assert got is not None and got.goal_xy_m[1] < 2.3
+    for _ in range(ExploreConfig().max_attempts):
+        sel.mark_failed(got.goal_xy_m)
+    sel.last_goal_xy_m = None  # as the mission does when only near frontiers are left (criterion c)
+    assert sel.select([long_door], (0.0, 3.0), reachable) is None and sel.complete
+    assert sel.unreachable_goals == [long_door.centroid_cell_xy_m]  # no fallback left: refused for good
     # with no alternatives (or none reachable) the frontier is marked unreachable, as before
     for cfg, test in ((ExploreConfig(alternative_goals=0), reachable), (ExploreConfig(), lambda g: False)):
         sel = FrontierSelector((0.0, 2.5), config=cfg)

@@ -34,8 +34,9 @@ nearest first, until ``max_attempts`` attempts near that place have failed. Only
 (``is_reachable``, §4.5) marks a goal unreachable for good.
 
 Exploration is complete (``Outcome.COMPLETE``) when no quadrant holds an unchosen, not-unreachable
-frontier and no failed one has attempts left. If the only such frontiers are within ``min_goal_distance_m`` of the last goal, ``select``
-returns None with ``Outcome.ONLY_NEAR_LAST_GOAL`` (not complete: the caller may rescan or stop).
+frontier and no failed one has attempts left. If the only such frontiers are within
+``min_goal_distance_m`` of the last goal, ``select`` returns None with ``Outcome.ONLY_NEAR_LAST_GOAL`` (not
+complete: the caller may rescan or stop).
 """
 
 from __future__ import annotations
@@ -160,12 +161,14 @@ class FrontierSelector:
         if not self.chosen_centroids:
             return False
         c = np.asarray(self.chosen_centroids)
-        near = np.hypot(c[:, 0] - frontier.centroid_xy_m[0], c[:, 1] - frontier.centroid_xy_m[1]) <= cfg.chosen_radius_m
+        cx, cy = frontier.centroid_xy_m
+        near = np.hypot(c[:, 0] - cx, c[:, 1] - cy) <= cfg.chosen_radius_m
         for k in np.flatnonzero(near):
             tree = self._chosen_cells[k]
             if cfg.chosen_overlap <= 0 or tree is None or not frontier.resolution_m > 0:
                 return True
-            d, _ = tree.query(frontier.cells_xy_m(), distance_upper_bound=1.01 * math.sqrt(2) * frontier.resolution_m)
+            one_cell = 1.01 * math.sqrt(2) * frontier.resolution_m  # the 8 neighbours
+            d, _ = tree.query(frontier.cells_xy_m(), distance_upper_bound=one_cell)
             if np.isfinite(d).mean() >= cfg.chosen_overlap:
                 return True
         return False
@@ -189,6 +192,8 @@ class FrontierSelector:
                 continue
             if any(np.hypot(*(p - q)) < cfg.alternative_spacing_m for q in asked):
                 continue
+            if self.attempts_failed((float(p[0]), float(p[1]))) >= cfg.max_attempts:
+                continue  # a fallback cell that failed as often as a goal may: not again
             asked.append(p)
             if bool(is_reachable(p.copy())):
                 log.debug("frontier goal (%.2f, %.2f) unreachable: its cell (%.2f, %.2f) is used", *goal, *p)
