@@ -153,6 +153,8 @@ class Mission:
         if stop.latched:  # §4.5 reactive stop: hold, then a new target (a fresh route from here)
             self.counters.reactive_stops += 1
             self._stops_this_goal += 1
+            log.info("t=%.1f reactive stop %d: an obstacle in the corridor ahead; holding %.1f s", t,
+                     self.counters.reactive_stops, c.stop_hold_s)
             self.ap.goto(position_m, yaw_rad)
             self._event(t, "reactive_stop", position_m=[round(float(v), 3) for v in position_m])
             self._hold_until = t + c.stop_hold_s

@@ -81,7 +81,8 @@ class ReactiveStop:
         triggered = n_close >= cfg.min_points
         if triggered and not self._latched:
             self.triggers += 1
-            log.info("reactive stop at t=%.3f s: obstacle %.2f m ahead (%d corridor points)", t, closest, n_close)
+            # debug: the mission releases a stop it does not count (not heading there) and says when it holds
+            log.debug("reactive stop at t=%.3f s: obstacle %.2f m ahead (%d corridor points)", t, closest, n_close)
         self._latched = self._latched or triggered
         return StopDecision(float(t), self._latched, triggered, closest, n_close)
 
