@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -16,9 +17,9 @@ import yaml
 from skyscout.errors import InputError
 from skyscout.geometry import R_BODY_OPTICAL, make_T
 from skyscout.planning.route import grid_route
+from skyscout.report.rerun_log import RERUN_AVAILABLE
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.slam.mapping import CellState, OccupancyGrid2D
-from skyscout.report.rerun_log import RERUN_AVAILABLE
 
 SMALL_ROOM = {  # 5 x 4 m, one crate: a mission that finishes in about a minute of flight
     "name": "small-room",
@@ -91,16 +92,23 @@ def _wall_cloud() -> tuple[np.ndarray, np.ndarray]:
     return T, pts_c
 
 
-def test_projected_grid_marks_the_wall_the_free_space_before_it_and_nothing_behind() -> None:
-    g = ProjectedGrid()
-    T, cloud = _wall_cloud()
-    assert g.insert_node(T, cloud) > 0
-    grid = g.grid()
+def _cell_state(grid: OccupancyGrid2D | None) -> Callable[[float, float], int]:
+    """state(x, y) -> the grid's CellState there (UNKNOWN outside the grid)."""
+    assert grid is not None
+
     def state(x: float, y: float) -> int:
         r, c = grid.index_of(np.array([x, y]))[0]
         inside = 0 <= r < grid.data.shape[0] and 0 <= c < grid.data.shape[1]
         return int(grid.data[r, c]) if inside else int(CellState.UNKNOWN)
 
+    return state
+
+
+def test_projected_grid_marks_the_wall_the_free_space_before_it_and_nothing_behind() -> None:
+    g = ProjectedGrid()
+    T, cloud = _wall_cloud()
+    assert g.insert_node(T, cloud) > 0
+    state = _cell_state(g.grid())
     assert state(2.02, 0.0) == CellState.OCCUPIED and state(2.02, 0.9) == CellState.OCCUPIED
     assert state(1.0, 0.0) == CellState.FREE and state(1.9, 0.3) == CellState.FREE
     assert state(2.6, 0.0) == CellState.UNKNOWN and state(-0.5, 0.0) == CellState.UNKNOWN
@@ -122,13 +130,7 @@ def test_projected_grid_takes_only_points_within_grid_range() -> None:
     used = g.insert_node(T, cloud)
     r = np.linalg.norm(cloud[:-3], axis=1)
     assert used == int((r <= 2.2).sum()) and 0 < used < len(cloud) - 3
-    grid = g.grid()
-
-    def state(x: float, y: float) -> int:
-        row, col = grid.index_of(np.array([x, y]))[0]
-        inside = 0 <= row < grid.data.shape[0] and 0 <= col < grid.data.shape[1]
-        return int(grid.data[row, col]) if inside else int(CellState.UNKNOWN)
-
+    state = _cell_state(g.grid())
     assert state(2.02, 0.0) == CellState.OCCUPIED and state(2.02, 0.95) == CellState.UNKNOWN
     with pytest.raises(InputError):
         g.insert_node(T, cloud[:, :2])

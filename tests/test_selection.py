@@ -118,8 +118,8 @@ def test_a_failed_goal_is_retried_after_the_fresh_ones_up_to_max_attempts() -> N
 
 def line_frontier(x: float, y0: float, y1: float, res: float = 0.05) -> Frontier:
     """A frontier of grid cells (origin 0, cell size ``res``) along x = const from y0 to y1, with its cells."""
-    col = int(math.floor(x / res))
-    rows = np.arange(int(math.floor(y0 / res)), int(math.floor(y1 / res)))
+    col = math.floor(x / res)
+    rows = np.arange(math.floor(y0 / res), math.floor(y1 / res))
     cells = np.stack([rows, np.full(len(rows), col)], axis=1).astype(np.int64)
     cells.setflags(write=False)
     xy = (cells[:, ::-1] + 0.5) * res
