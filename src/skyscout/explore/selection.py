@@ -115,7 +115,6 @@ class FrontierSelector:
         self._chosen_cells: list[cKDTree | None] = []  # beside chosen_centroids: the chosen frontier's cells
         self.unreachable_goals: list[tuple[float, float]] = []
         self.failed_goals: list[tuple[float, float]] = []  # one entry per failed attempt
-        self._n_unreachable = 0  # found by the last _pick (for the reason of a retry pass)
         self.last_goal_xy_m: tuple[float, float] | None = None
         self.history: list[Selection] = []
         self.outcome: Outcome | None = None
@@ -239,10 +238,9 @@ class FrontierSelector:
                     deferred.append(item)
                 else:
                     n_exhausted += 1
-        sel = self._pick(candidates, is_reachable, len(items), n_chosen, n_unreachable, retry=False)
+        sel, n_unreachable = self._pick(candidates, is_reachable, len(items), n_chosen, n_unreachable, retry=False)
         if sel is None and self.outcome is Outcome.COMPLETE and deferred:
-            sel = self._pick(deferred, is_reachable, len(items), n_chosen, self._n_unreachable,
-                             retry=True)
+            sel, _ = self._pick(deferred, is_reachable, len(items), n_chosen, n_unreachable, retry=True)
         if sel is None:
             self.reason += f", {n_exhausted} failed {cfg.max_attempts} times"
             log.info("frontier selection: %s (%s)", self.outcome.value, self.reason)  # type: ignore[union-attr]
@@ -256,8 +254,9 @@ class FrontierSelector:
         n_chosen: int,
         n_unreachable: int,
         retry: bool,
-    ) -> Selection | None:
-        """Criteria (a) and (c) over ``candidates``; sets ``outcome`` / ``reason``."""
+    ) -> tuple[Selection | None, int]:
+        """Criteria (a) and (c) over ``candidates``; sets ``outcome`` / ``reason``. Returns the selection and
+        ``n_unreachable`` plus the goals the reachability check refused here."""
         cfg = self.config
         n_near = 0
         passed: list[int] = []
@@ -287,14 +286,13 @@ class FrontierSelector:
                                f"{n_unreachable} unreachable, {n_near} nearer than {cfg.min_goal_distance_m} m")
                 sel = Selection(f, goal, q, dist, self.reason)
                 self.history.append(sel)
-                return sel
+                return sel, n_unreachable
             passed.append(q)
-        self._n_unreachable = n_unreachable
         self.outcome = Outcome.ONLY_NEAR_LAST_GOAL if n_near else Outcome.COMPLETE
         self.reason = (f"no eligible frontier in any quadrant: {n_items} frontiers, {n_chosen} chosen, "
                        f"{n_unreachable} unreachable, {n_near} nearer than {cfg.min_goal_distance_m} m "
                        f"to the last goal")
-        return None
+        return None, n_unreachable
 
 
 def _near(xy: tuple[float, float], points: list[tuple[float, float]], radius_m: float) -> bool:
