@@ -210,17 +210,8 @@ def test_missing_recording_is_an_input_error(tmp_path: Path) -> None:
         open_frames(f"realsense:{tmp_path / 'absent.db3'}", _settings())
 
 
-def test_import_error_keeps_the_original_reason(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_import_error_keeps_the_original_reason(fail_import) -> None:
     """A pyrealsense2 that is installed but cannot load libusb must not read as a missing package."""
-    import builtins
-
-    real_import = builtins.__import__
-
-    def broken(name: str, *args: object, **kwargs: object) -> object:
-        if name == "pyrealsense2" or name.startswith("pyrealsense2."):
-            raise ImportError("libusb-1.0.so.0: cannot open shared object file: No such file or directory")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", broken)
+    fail_import("pyrealsense2", "libusb-1.0.so.0: cannot open shared object file: No such file or directory")
     with pytest.raises(InputError, match=r"libusb-1\.0\.so\.0: cannot open shared object.*skyscout\[realsense\]"):
         open_frames("realsense:", _settings())

@@ -181,19 +181,10 @@ def test_replay_cli_with_custom_topics_and_a_bag_without_frames(tmp_path: Path) 
     assert out["frames"] == 5 and out["messages"]["imu"] == 5 and out["ate_m"] is None
 
 
-def test_realsense_without_pyrealsense2_is_a_clear_input_error(monkeypatch) -> None:
-    import builtins
-
+def test_realsense_without_pyrealsense2_is_a_clear_input_error(fail_import) -> None:
     from skyscout.sources.frames import open_frames
 
-    real_import = builtins.__import__
-
-    def no_realsense(name, *a, **kw):
-        if name == "pyrealsense2" or name.startswith("pyrealsense2."):
-            raise ImportError("No module named 'pyrealsense2'")
-        return real_import(name, *a, **kw)
-
-    monkeypatch.setattr(builtins, "__import__", no_realsense)
+    fail_import("pyrealsense2", "No module named 'pyrealsense2'")
     with pytest.raises(InputError, match=r"skyscout\[realsense\]"):
         open_frames("realsense:", load_settings())
     with pytest.raises(InputError, match=r"skyscout\[realsense\]"):
