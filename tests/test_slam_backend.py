@@ -11,8 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from skyscout.config import SlamConfig
+from skyscout.slam.backend import SlamBackend
 from skyscout.slam.mapping import CellState, OccupancyMap3D, load_map_server
 from skyscout.slam.memory import Memory
+from skyscout.sources.tum import TumRgbdReader
+
+KITCHEN = Path(__file__).resolve().parents[2] / "shared" / "data" / "7scenes-redkitchen"
 
 # room: a triangle of the survey path flown 1.7 times with the same headings, so lap 2 revisits lap 1
 LOOP = "3.2,2.3,1;3.6,4.7,1;1.5,3.75,1;3.2,2.3,1;3.6,4.7,1"
@@ -65,3 +70,43 @@ def test_memory_of_the_run_reopens(loop_run: dict) -> None:
         assert np.all(np.isfinite(T))
     finally:
         mem.close()
+
+
+def _voxels(m: OccupancyMap3D) -> tuple[set, set]:
+    """Occupied and free voxels at the finest resolution, as integer key tuples."""
+    centres, sizes, occupied = m.leaves()
+    res = m.resolution_m
+    from skyscout.slam.mapping import _expand_leaves
+
+    def keys(pts: np.ndarray) -> set:
+        return set(map(tuple, np.floor(pts / res).astype(np.int64)))
+    return (keys(_expand_leaves(centres[occupied], sizes[occupied], res)),
+            keys(_expand_leaves(centres[~occupied], sizes[~occupied], res)))
+
+
+def test_map_assembled_on_request_is_the_tree_of_per_node_insertion() -> None:
+    """``slam.nodes.map_assembly``: deferring the ray casting to the next request changes no voxel."""
+    if not (KITCHEN / "rgb.txt").is_file():
+        pytest.skip(f"real data absent: {KITCHEN} (see shared/data/README.md)")
+    frames = list(TumRgbdReader(KITCHEN, max_frames=120))[::2]
+    backends = {}
+    for mode in ("per_node", "on_request"):
+        cfg = SlamConfig.model_validate({"nodes": {"map_assembly": mode, "max_interval_s": 0.3},
+                                         "mapping": {"pixel_stride": 8}})
+        b = SlamBackend(cfg)
+        half = None
+        for i, f in enumerate(frames):
+            b.update(f)
+            if i == len(frames) // 2:
+                before = (b.stats.nodes, b.map.clouds_inserted)
+                half = (before, _voxels(b.current_map()), b.map.clouds_inserted)
+        backends[mode] = (b, half)
+    (per, per_half), (req, req_half) = backends["per_node"], backends["on_request"]
+    assert per.stats.nodes == req.stats.nodes >= 6
+    n_half = per_half[0][0]
+    assert per_half[0] == (n_half, n_half) and req_half[0] == (n_half, 0)  # on request: nothing cast yet ...
+    assert req_half[2] == n_half and req_half[1] == per_half[1]  # ... then the same tree, voxel for voxel
+    assert req.map.clouds_inserted == n_half < per.stats.nodes  # nothing cast after the request until asked
+    final_per, final_req = _voxels(per.current_map()), _voxels(req.current_map())
+    assert req.map.clouds_inserted == per.map.clouds_inserted == per.stats.nodes
+    assert final_req == final_per and len(final_req[0]) > 1000

@@ -214,7 +214,7 @@ class NavStack:
     @property
     def map3d(self) -> OccupancyMap3D:
         """The 3-D map used for planning (new nodes at corrected poses; a full rebuild only at the end)."""
-        return self.slam.map if self.slam is not None else self._map
+        return self.slam.current_map(rebuild=False) if self.slam is not None else self._map
 
     def update_map(self, position_m: np.ndarray | None = None) -> OccupancyGrid2D | None:
         """The planner's snapshot: the 2-D grid (§4.4) and the obstacle index for reachability and VFF (§4.5).

@@ -65,7 +65,7 @@ class SlamStats:
     loops_rejected: int = 0
     optimisations: int = 0
     optimisation_ms: list[float] = field(default_factory=list)
-    map_update_ms: list[float] = field(default_factory=list)  # per node: cloud + OctoMap insertion
+    map_update_ms: list[float] = field(default_factory=list)  # per node: cloud (+ OctoMap insertion if per_node)
     map_rebuild_ms: list[float] = field(default_factory=list)
     node_update_ms: list[float] = field(default_factory=list)  # whole update of frames that added a node
     memory_ms: list[float] = field(default_factory=list)  # per node: memory + loop closure + optimisation
@@ -90,6 +90,7 @@ class SlamBackend:
         self._last_node: tuple[float, np.ndarray] | None = None  # (t, T_odom_camera) of the last node
         self._reset_since_node = False
         self._map_stale = False
+        self._unmapped: list[int] = []  # nodes whose clouds are not in the OctoMap yet (map_assembly on_request)
 
     def start_at(self, T_world_camera: np.ndarray) -> None:
         """The first frame's pose (before any frame), e.g. the known take-off pose."""
@@ -128,10 +129,11 @@ class SlamBackend:
             self._map_stale = True
         memory_ms = 1e3 * (time.perf_counter() - t_mem0)  # the part whose cost grows with working memory
         t_map1 = time.perf_counter()
+        self._unmapped.append(node.id)
         if self._map_stale and self.config.nodes.rebuild_map_on_loop:
             self.rebuild_map()  # §4.1.5 re-assembled from the corrected poses now (else: when next asked)
-        else:
-            self.map.insert_node(self.memory.node(node.id).T_world_camera, cloud)  # §4.1.5 ray-cast insertion
+        elif self.config.nodes.map_assembly == "per_node":
+            self._insert_unmapped()  # §4.1.5 ray-cast insertion now (else: when the map is next asked for)
         map_ms += 1e3 * (time.perf_counter() - t_map1)
         update_ms = 1e3 * (time.perf_counter() - t0)
         transferred = self.memory.end_update(memory_ms)  # §4.1.2 WM -> LTM when over the time budget
@@ -181,16 +183,30 @@ class SlamBackend:
         self.map.rebuild(self.node_clouds())
         self.stats.map_rebuild_ms.append(1e3 * (time.perf_counter() - t0))
         self._map_stale = False
+        self._unmapped.clear()
+
+    def _insert_unmapped(self) -> None:
+        """Ray-cast the clouds of the nodes not yet in the map, in node order, at their current poses."""
+        mem = self.memory
+        for nid in self._unmapped:
+            if nid in mem:  # LTM nodes are read from SQLite without being retrieved
+                node = mem.peek(nid)
+                self.map.insert_node(node.T_world_camera, node.cloud)
+        self._unmapped.clear()
 
     def finish(self) -> None:
         """Bring the map up to date with the final poses (a rebuild only when poses changed since)."""
-        if self._map_stale:
-            self.rebuild_map()
+        self.current_map()
 
-    def current_map(self) -> OccupancyMap3D:
-        """The OctoMap at the current (optimised) poses: re-assembled first if a loop closure moved them."""
-        if self._map_stale:
+    def current_map(self, rebuild: bool = True) -> OccupancyMap3D:
+        """The OctoMap at the current (optimised) poses: re-assembled first if a loop closure moved them.
+
+        ``rebuild=False`` only adds the nodes made since the last call (at their current poses) and leaves
+        older ones where they were inserted: a cheap live view (e.g. for the Rerun log)."""
+        if self._map_stale and rebuild:
             self.rebuild_map()
+        elif self._unmapped:
+            self._insert_unmapped()
         return self.map
 
     def grid(self) -> OccupancyGrid2D:

@@ -116,3 +116,8 @@ class NodeConfig(_Block):
     reset_sigma_rot_rad: float = Field(0.5, gt=0.0)
     # re-assemble the OctoMap right after each optimisation (seconds on long runs); False: when next asked for
     rebuild_map_on_loop: bool = False
+    # "on_request": a node's cloud is ray-cast into the OctoMap when the map is next asked for (current_map,
+    # grid, finish), in node order at the node's pose then - the same tree as "per_node", which inserts each
+    # node as it is made (~60 ms per node on the room). The mission plans on its own 2-D grid and re-assembles
+    # the OctoMap after its loop closures anyway, so per-node insertion was thrown away (docs/mission.md).
+    map_assembly: Literal["per_node", "on_request"] = "on_request"

@@ -173,9 +173,14 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     wall_s = time.perf_counter() - wall0
     cpu_s = time.process_time() - cpu0
     final_map = stack.finish()
-    metrics = _metrics(scene, settings, estimator, use_height, flight, mission, stack, final_map, traj, height_err,
-                       wall_s, cpu_s)
-    _write_files(run, stack, mission, final_map, traj, gt_slice)
+    from skyscout.slam.mapping import project_grid
+
+    grid = project_grid(final_map) if final_map.tree.size() > 0 else None  # one projection for metrics and files
+    metrics = _metrics(scene, settings, estimator, use_height, flight, mission, stack, final_map, grid, traj,
+                       height_err, wall_s, cpu_s)
+    _write_files(run, stack, mission, grid, final_map, traj, gt_slice)
+    # after the flight: the final map re-assembly (full mode), the evaluation and the files, not in wall_time_s
+    metrics["post_flight_s"] = time.perf_counter() - wall0 - wall_s
     stack.close()
     run.write_json("metrics.json", metrics)
     run.close()
@@ -219,8 +224,8 @@ def _log_rerun(rr: Any, t: float, stack: NavStack, mission: Mission, traj: list[
 
 
 def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool, flight: SimFlight,
-             mission: Mission, stack: NavStack, final_map: Any, traj: list[list[float]], height_err: list[float],
-             wall_s: float, cpu_s: float) -> dict[str, Any]:
+             mission: Mission, stack: NavStack, final_map: Any, grid: Any, traj: list[list[float]],
+             height_err: list[float], wall_s: float, cpu_s: float) -> dict[str, Any]:
     from skyscout.metrics.maps import compare_with_ground_truth, completeness
 
     mc, m = settings.mission, settings.slam.mapping
@@ -228,14 +233,12 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
     c = mission.counters
     sim = {"similarity": None, "complete": False, "completeness": None, "completeness_2vox": None,
            "coverage_2d": None}
-    if final_map.tree.size() > 0:
-        from skyscout.slam.mapping import project_grid
-
-        grid = project_grid(final_map)
+    if grid is not None:
         cmp = compare_with_ground_truth(grid, occupancy_grid(scene, z, m.resolution_m))
         truth = observable_surface_voxels(scene, max(m.z_min_m, z - 0.5), z + 0.5, m.resolution_m)
-        comp = completeness(final_map, truth, m.resolution_m)
-        loose = completeness(final_map, truth, m.resolution_m, tolerance_m=2 * m.resolution_m)
+        occupied = final_map.occupied_centres()  # one pass over the leaves for both figures
+        comp = completeness(occupied, truth, m.resolution_m)
+        loose = completeness(occupied, truth, m.resolution_m, tolerance_m=2 * m.resolution_m)
         from skyscout.metrics.maps import align_grid
 
         gt_slice = occupancy_grid(scene, z, m.resolution_m)
@@ -303,10 +306,10 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
     }
 
 
-def _write_files(run: RunFolder, stack: NavStack, mission: Mission, final_map: Any, traj: list[list[float]],
-                 gt_slice: Any) -> None:
+def _write_files(run: RunFolder, stack: NavStack, mission: Mission, grid: Any, final_map: Any,
+                 traj: list[list[float]], gt_slice: Any) -> None:
     from skyscout.metrics.maps import ground_truth_grid
-    from skyscout.slam.mapping import project_grid, save_grid_png, save_map_server
+    from skyscout.slam.mapping import save_grid_png, save_map_server
 
     p = run.path
     with open(p / "trajectory.csv", "w", newline="") as fh:
@@ -330,8 +333,7 @@ def _write_files(run: RunFolder, stack: NavStack, mission: Mission, final_map: A
         for t, name, ms in stack.timings:
             w.writerow([f"{t:.3f}", name, f"{ms:.4f}"])
     save_map_server(ground_truth_grid(gt_slice), p / "groundtruth_map")
-    if final_map.tree.size() > 0:
-        grid = project_grid(final_map)
+    if grid is not None:
         save_map_server(grid, p / "map")
         save_grid_png(grid, p / "map.png")
         final_map.save_bt(p / "map.bt")
