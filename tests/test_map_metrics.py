@@ -13,7 +13,7 @@ from skyscout.metrics.maps import (
     ground_truth_grid,
     map_similarity,
 )
-from skyscout.sim.groundtruth import occupancy_grid, surface_voxels
+from skyscout.sim.groundtruth import observable_surface_voxels, occupancy_grid, surface_voxels
 from skyscout.sim.scene import load_scene
 from skyscout.slam.mapping import CellState, OccupancyGrid2D, OccupancyMap3D
 
@@ -144,6 +144,19 @@ def test_completeness_of_ground_truth_map_and_missing_wall():
     lost = (truth[:, 1] >= 7.5 + 0.05).sum() / len(truth)
     assert part.ratio < 1.0 - lost + 1e-9 and not part.complete()
     assert completeness(np.zeros((0, 3)), truth, 0.05).ratio == 0.0
+
+
+def test_completeness_counts_a_map_one_voxel_off_despite_float32_centres():
+    """OctoMap's centres are float32 (7.4749999): a wall mapped one voxel off is within the one-voxel
+    tolerance on either side; two voxels off is not."""
+    truth = observable_surface_voxels(load_scene("room"), 0.5, 1.5, 0.05)
+    for dy, expected in ((-0.05, 1.0), (0.05, 1.0), (-0.10, 0.05)):  # 5 %: the side walls' own ends
+        m = OccupancyMap3D()
+        m.insert_occupied(truth[truth[:, 1] > 7.4] + [0.0, dy, 0.0])  # the north wall only, shifted in y
+        north = truth[truth[:, 1] > 7.4]
+        assert m.occupied_centres().dtype == np.float64 and len(north) > 1000
+        r = completeness(m, north, 0.05)
+        assert r.ratio == pytest.approx(expected, abs=0.02), (dy, r)
 
 
 def test_completeness_bad_input():

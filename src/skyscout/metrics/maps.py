@@ -237,7 +237,9 @@ def completeness(
         raise InputError("no ground-truth surface voxels to compare with")
     if len(pts) == 0:
         return Completeness(0.0, len(truth), 0, tol)
-    dist, _ = cKDTree(pts).query(truth, k=1, p=np.inf, distance_upper_bound=tol + 1e-9 * resolution_m)
+    # OctoMap's voxel centres are float32 (7.4749999 for 7.475): a neighbour one voxel away can sit 1e-7 m
+    # beyond the tolerance, so the bound has a thousandth of a voxel of slack
+    dist, _ = cKDTree(pts).query(truth, k=1, p=np.inf, distance_upper_bound=tol + 1e-3 * resolution_m)
     covered = int(np.isfinite(dist).sum())
     return Completeness(covered / len(truth), len(truth), covered, tol)
 
