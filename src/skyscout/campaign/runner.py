@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 #: metrics keys that depend on the machine (wall clock, memory), not on the seed
 MACHINE_KEYS = frozenset({
     "time_ground_ms", "time_height_ms", "time_sample_ms", "time_sample_p99_ms", "block_ms", "block_ms_p95",
-    "peak_rss_mb", "cpu_percent", "wall_time_s", "run_dir", "cores",
+    "peak_rss_mb", "cpu_percent", "wall_time_s", "post_flight_s", "run_dir", "cores",
 })
 
 
