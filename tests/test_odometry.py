@@ -149,3 +149,72 @@ def test_depth_noise_models_give_the_documented_sigmas() -> None:
     assert stereo[2] == pytest.approx(0.0591, abs=1e-4)  # D435 at 4 m: 5.9 cm, 2.3x the Kinect's 2.6 cm
     with pytest.raises(ValueError):
         OdometryConfig(depth_noise="sonar")
+
+
+# ---------------------------------------------------------------- gyro aiding
+def _gyro_of(T_gt: np.ndarray, t: np.ndarray, rate_hz: float = 200.0) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame rates (M, 3) at ``rate_hz`` whose zero-order hold reproduces the rotations of ``T_gt``."""
+    from skyscout.slam.gyro import so3_log
+
+    ts = np.arange(t[0] + 1.0 / rate_hz, t[-1] + 1e-9, 1.0 / rate_hz)
+    # rotation interpolated between frames (constant rate per frame interval), as the body rotated
+    idx = np.clip(np.searchsorted(t, ts) - 1, 0, len(t) - 2)
+    w = np.array([so3_log(T_gt[i, :3, :3].T @ T_gt[i + 1, :3, :3]) / (t[i + 1] - t[i]) for i in idx])
+    return ts, w
+
+
+def test_gyro_integrator_reproduces_a_known_rotation_and_refuses_gaps_and_bad_samples() -> None:
+    from skyscout.slam.gyro import GyroIntegrator, so3_exp, so3_log
+
+    g = GyroIntegrator(max_gap_s=0.05)
+    w = np.array([0.3, -0.2, 1.1])
+    for k in range(1, 201):  # 200 Hz for 1 s
+        g.add(k / 200.0, w)
+    R = g.rotation(0.1234, 0.5678)  # not on sample times: the zero-order hold is exact for a constant rate
+    np.testing.assert_allclose(R, so3_exp(w * (0.5678 - 0.1234)), atol=1e-12)
+    np.testing.assert_allclose(so3_log(R), w * 0.4444, atol=1e-12)
+    g.bias = np.array([0.3, -0.2, 0.1])
+    np.testing.assert_allclose(so3_log(g.rotation(0.2, 0.7)), [0.0, 0.0, 0.5], atol=1e-12)
+    assert g.rotation(0.9, 1.2) is None  # past the last sample by more than the gap
+    g.add(1.2, w)  # a 0.2 s hole
+    assert g.rotation(0.9, 1.2) is None
+    n = len(g)
+    g.add(1.3, np.array([np.nan, 0.0, 0.0]))
+    g.add(1.1, w)  # before the last one
+    g.add(1.4, np.zeros(2))
+    assert len(g) == n and g.skipped == 3
+    g.drop_before(0.5)
+    assert g.rotation(0.4, 0.6) is None and g.rotation(0.5, 0.6) is not None  # kept what [0.5, ...] needs
+
+
+def test_gyro_prior_follows_true_rates_and_learns_a_bias_with_the_right_sign() -> None:
+    K = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+    tex = _textured_wall()
+    n = 60
+    t = np.arange(n) / 30.0
+    yaw = 0.4 * np.sin(t * 3.0)  # fast: up to 69 deg/s
+    T_gt = make_T(euler_to_matrix(0.05 * np.sin(t * 3), 0.1 * np.sin(t * 1.5), yaw),
+                  np.column_stack([1.0 * t, 0.1 * np.sin(4 * t), 0.2 * t]))
+    ts, w = _gyro_of(T_gt, t)
+    bias = np.array([0.0, 0.0, 0.02])  # rad/s about the optical axis
+    out = {}
+    for name, b, gain in (("true", np.zeros(3), 0.002), ("biased", bias, 0.05)):
+        odo = RgbdOdometry(OdometryConfig(gyro_bias_gain=gain), K, initial_T_world_camera=T_gt[0])
+        j = 0
+        res = []
+        for i in range(n):
+            while j < len(ts) and ts[j] <= t[i] + 1e-12:
+                odo.add_gyro(ts[j], w[j] + b)
+                j += 1
+            res.append(odo.update(_render_wall(tex, T_gt[i], K, t[i])))
+        assert all(r.pose is not None for r in res), [r.reason for r in res]
+        assert odo.gyro_frames == n - 1  # every frame after the first used the prior
+        T_est = np.array([r.pose for r in res])
+        out[name] = (evaluate(t, T_est, t, T_gt), odo.gyro.bias.copy(),
+                     np.linalg.norm(T_est[:, :3, 3] - T_gt[:, :3, 3], axis=1).max())
+    m_true, b_true, e_true = out["true"]
+    assert e_true < 0.01 and m_true.rmse_yaw_deg < 0.3
+    assert np.all(np.abs(b_true) < 0.005)  # true rates: no bias learnt
+    m_b, b_est, e_b = out["biased"]
+    assert b_est[2] > 0.5 * bias[2] and abs(b_est[2]) < 2 * bias[2]  # learnt, with the right sign
+    assert e_b < 0.02 and m_b.rmse_yaw_deg < 0.5  # the images kept the biased gyro from turning the pose

@@ -132,6 +132,8 @@ class NavStack:
         self._t = imu.t
         if self.estimator != "full":
             return
+        if self.slam is not None:  # §4.1.1 the odometry's rotation prior, rates in the camera frame
+            self.slam.odometry.add_gyro(imu.t, self._T_camera_body[:3, :3] @ imu.gyro_rad_s)
         if self.height is not None:
             with self._timed("height"):
                 self.height.update_imu(imu)  # §4.2 vertical acceleration for the height filter

@@ -58,6 +58,18 @@ class OdometryConfig(_Block):
     stereo_baseline_m: float = Field(0.050, gt=0.0)
     stereo_subpixel: float = Field(0.08, gt=0.0)
 
+    # --- gyro aiding, used only when body rates are given (``RgbdOdometry.add_gyro``; the mission and the
+    # replay forward the IMU): the rotation integrated from the gyro since the last frame predicts the pose and
+    # enters the RGB-D refinement as a rotation prior of ``gyro_prior_sigma_deg`` (in the units where a 1 px
+    # reprojection error has sigma 1; ~0.006 deg is what 300 inliers give at f = 600 px), so a fast turn
+    # with few or distant features cannot rotate the pose and the map points made from it; on long time
+    # scales the images still decide (complementary filter). A slow integrator (``gyro_bias_gain`` per
+    # frame) estimates the gyro bias from the difference between what the images alone say and the gyro.
+    gyro_aiding: bool = True
+    gyro_prior_sigma_deg: float = Field(0.0025, gt=0.0)
+    gyro_bias_gain: float = Field(0.002, ge=0.0, le=1.0)
+    gyro_max_gap_s: float = Field(0.05, gt=0.0)  # rates older or sparser than this: no gyro for the frame
+
     # --- quality / loss (Vis/MinInliers); a lost frame yields no pose
     min_inliers: int = Field(20, ge=4)
     min_inlier_ratio: float = Field(0.15, ge=0.0, le=1.0)

@@ -31,6 +31,7 @@ from skyscout.geometry import invert_T, make_T
 from skyscout.messages import CameraIntrinsics, PoseEstimate, RgbdFrame
 from skyscout.slam.config import OdometryConfig
 from skyscout.slam.features import FeatureExtractor, Features, hamming
+from skyscout.slam.gyro import GyroIntegrator, so3_log
 from skyscout.slam.pnp import depth_sigma_m, estimate_pose, rotation_deg, rvec_tvec
 
 log = logging.getLogger(__name__)
@@ -128,6 +129,9 @@ class RgbdOdometry:
         self._initialised = False
         self.frames = 0
         self.last_features: Features | None = None
+        self.gyro = GyroIntegrator(self.config.gyro_max_gap_s)
+        self._t_last: float | None = None  # time of the last tracked frame
+        self.gyro_frames = 0  # frames tracked with the gyro's rotation prior
 
     # ------------------------------------------------------------------ public
     @property
@@ -140,6 +144,10 @@ class RgbdOdometry:
             raise RuntimeError("start_at() must be called before the first frame")
         self._T0 = np.asarray(T_world_camera, dtype=np.float64).copy()
 
+    def add_gyro(self, t: float, omega_camera_rad_s: np.ndarray) -> None:
+        """One gyro sample (3,) rad/s rotated into the camera frame (R_camera_body @ gyro), in time order."""
+        self.gyro.add(t, omega_camera_rad_s)
+
     def predict(self) -> np.ndarray:
         """Constant-velocity prediction of the next T_world_camera (4, 4)."""
         if self._T_last is None:
@@ -148,6 +156,12 @@ class RgbdOdometry:
 
     def update(self, frame: RgbdFrame) -> OdometryResult:
         """Track one frame against the feature map. Never raises on bad image content."""
+        try:
+            return self._update(frame)
+        finally:
+            self.gyro.drop_before(frame.t)  # rates before this frame are no longer needed
+
+    def _update(self, frame: RgbdFrame) -> OdometryResult:
         self.frames += 1
         K = self.intrinsics or frame.intrinsics
         feats = self._extractor.extract(frame, K)
@@ -165,6 +179,7 @@ class RgbdOdometry:
             self.keyframes = []
             self._add_keyframe(T, feats, np.zeros(0, int), np.zeros(0, int))
             self._T_last = T
+            self._t_last = frame.t
             self._velocity = np.eye(4)
             self._initialised, self._lost = True, False
             return OdometryResult(frame.t, T.copy(), False, 1.0, n, 0, n, self.reset_counter, True, reset,
@@ -224,6 +239,12 @@ class RgbdOdometry:
         if n < c.min_inliers:
             return self._lose(t, n, 0, 0, f"{n} features")
         T_pred = self.predict()
+        dR_gyro = None
+        if c.gyro_aiding and self._t_last is not None and len(self.gyro):
+            dR_gyro = self.gyro.rotation(self._t_last, t)  # §4.1.1 step 3 with the IMU: the rotation since
+        if dR_gyro is not None:
+            T_pred = T_pred.copy()
+            T_pred[:3, :3] = self._T_last[:3, :3] @ dR_gyro  # the gyro's rotation, constant-velocity translation
         rows, uv_map = self._project(T_pred, K)
         fi, mrows = self._match(feats, rows, uv_map, c.window_px)
         if fi.size < max(c.min_inliers, int(0.5 * c.keyframe_min_inliers)):
@@ -232,7 +253,9 @@ class RgbdOdometry:
                 fi, mrows = fi2, mrows2
         if fi.size < c.min_inliers:
             return self._lose(t, n, fi.size, 0, f"{fi.size} matches")
-        est = estimate_pose(self.map.xyz_w[mrows], feats.uv[fi], feats.xyz_c[fi, 2], K, c, T_pred)
+        prior = np.radians(c.gyro_prior_sigma_deg) if dR_gyro is not None else 0.0
+        est = estimate_pose(self.map.xyz_w[mrows], feats.uv[fi], feats.xyz_c[fi, 2], K, c, T_pred,
+                            T_pred[:3, :3] if dR_gyro is not None else None, prior)
         T, inl = est.T_world_camera, est.inliers
         ratio = inl.size / max(fi.size, 1)
         if T is None or inl.size < c.min_inliers or ratio < c.min_inlier_ratio:
@@ -246,8 +269,15 @@ class RgbdOdometry:
             if c.bundle_adjustment and len(self.keyframes) >= 1:
                 T = self._bundle_adjust(T, feats.uv[fi_in], feats.xyz_c[fi_in, 2], mrows_in, K)
             self._add_keyframe(T, feats, fi_in, mrows_in)
+        if est.R_vision_world_camera is not None:
+            self.gyro_frames += 1
+            # bias: what the images alone say against the gyro's prediction, integrated slowly
+            innovation = so3_log(T_pred[:3, :3].T @ est.R_vision_world_camera)
+            self.gyro.bias = np.clip(self.gyro.bias - c.gyro_bias_gain * innovation / max(t - self._t_last, 1e-3),
+                                     -0.2, 0.2)
         self._velocity = invert_T(self._T_last) @ T
         self._T_last = T
+        self._t_last = t
         return OdometryResult(t, T.copy(), False, float(ratio), int(inl.size), int(fi.size), n, self.reset_counter,
                               keyframe, False, len(self.map))
 

@@ -28,6 +28,9 @@ class PnpResult:
 
     T_world_camera: np.ndarray | None
     inliers: np.ndarray
+    # with a rotation prior: the rotation the image measurements alone pull to (one Gauss-Newton step from
+    # the final pose without the prior), R_world_camera (3, 3); None without a prior
+    R_vision_world_camera: np.ndarray | None = None
 
 
 def rvec_tvec(T_camera_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -52,10 +55,14 @@ def estimate_pose(
     K: CameraIntrinsics,
     config: OdometryConfig,
     T_guess_world_camera: np.ndarray | None = None,
+    R_prior_world_camera: np.ndarray | None = None,
+    prior_sigma_rad: float = 0.0,
 ) -> PnpResult:
     """Pose of a camera that sees ``points_world`` (M, 3) at pixels ``uv`` (M, 2) with depth ``depth_m`` (M,).
 
-    ``T_guess_world_camera`` seeds RANSAC (the motion prediction); None = no guess.
+    ``T_guess_world_camera`` seeds RANSAC (the motion prediction); None = no guess. ``R_prior_world_camera``
+    (3, 3), e.g. the gyro's, enters the final RGB-D refinement as a rotation prior of ``prior_sigma_rad``
+    (in the units where one pixel of reprojection error has sigma 1).
     """
     c = config
     obj = np.ascontiguousarray(points_world, dtype=np.float64)
@@ -87,9 +94,14 @@ def estimate_pose(
     if c.refine_lm and inl.size >= 6:
         rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], Km, None, rvec, tvec)
         T_cw = T_from_rt(rvec, tvec)
+    R_vision = None
     if c.refine_depth_weight > 0 and inl.size >= 6:
-        T_cw = refine_rgbd(T_cw, obj[inl], img[inl], np.asarray(depth_m, float)[inl], K, c)
-    return PnpResult(invert_T(T_cw), inl)
+        prior = None if R_prior_world_camera is None or not prior_sigma_rad > 0 else (
+            np.asarray(R_prior_world_camera, float).T, float(prior_sigma_rad))
+        T_cw, R_vision_cw = refine_rgbd(T_cw, obj[inl], img[inl], np.asarray(depth_m, float)[inl], K, c,
+                                        rotation_prior=prior)
+        R_vision = None if R_vision_cw is None else R_vision_cw.T
+    return PnpResult(invert_T(T_cw), inl, R_vision)
 
 
 def depth_sigma_m(z_m: np.ndarray, K: CameraIntrinsics, config: OdometryConfig) -> np.ndarray:
@@ -102,14 +114,20 @@ def depth_sigma_m(z_m: np.ndarray, K: CameraIntrinsics, config: OdometryConfig) 
 
 
 def refine_rgbd(T_cw: np.ndarray, Pw: np.ndarray, uv: np.ndarray, z_obs: np.ndarray, K: CameraIntrinsics,
-                config: OdometryConfig, iterations: int = 5) -> np.ndarray:
+                config: OdometryConfig, iterations: int = 5,
+                rotation_prior: tuple[np.ndarray, float] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """Gauss-Newton on the pose T_camera_world with reprojection (px) and depth residuals.
 
     Pw (n, 3) map points, uv (n, 2) their pixels, z_obs (n,) the frame's measured depth; the depth residual
     is divided by the depth noise sigma(z) (``depth_sigma_m``) and weighted ``refine_depth_weight``;
     Huber weights at ``ba_huber_px``; left perturbation T <- Exp(delta) T, delta = (omega, v).
+    ``rotation_prior`` = (R_camera_world (3, 3), sigma): adds the residual log(R R_prior^T) / sigma.
+    Returns the refined T_camera_world and, with a prior, the rotation R_camera_world one Gauss-Newton
+    step of the image terms alone would reach from it (what the images say; None without a prior).
     """
     c = config
+    R_prior, sigma_prior = rotation_prior if rotation_prior is not None else (None, 0.0)
+    R_vision = None
     w_d = c.refine_depth_weight / depth_sigma_m(z_obs, K, c)
     fx, fy = K.fx, K.fy
     for _ in range(iterations):
@@ -134,6 +152,14 @@ def refine_rgbd(T_cw: np.ndarray, Pw: np.ndarray, uv: np.ndarray, z_obs: np.ndar
         H = J.T @ (J * w[:, None])
         g = J.T @ (w * rr)
         try:
+            if R_prior is not None:
+                d_img = -np.linalg.solve(H + 1e-9 * np.eye(6), g)  # the images alone, from this pose
+                dR_img, _ = cv2.Rodrigues(d_img[:3].reshape(3, 1))
+                R_vision = dR_img @ T_cw[:3, :3]
+                # rotation prior: r = log(R R_prior^T) / sigma, d r / d omega ~ I / sigma (left perturbation)
+                r_rot, _ = cv2.Rodrigues(T_cw[:3, :3] @ R_prior.T)
+                H[:3, :3] += np.eye(3) / sigma_prior**2
+                g[:3] += r_rot.reshape(3) / sigma_prior**2
             delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
         except np.linalg.LinAlgError:
             break
@@ -141,4 +167,4 @@ def refine_rgbd(T_cw: np.ndarray, Pw: np.ndarray, uv: np.ndarray, z_obs: np.ndar
         T_cw = make_T(dR, delta[3:]) @ T_cw
         if np.linalg.norm(delta) < 1e-8:
             break
-    return T_cw
+    return T_cw, R_vision
