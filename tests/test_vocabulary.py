@@ -81,3 +81,27 @@ def test_incremental_add_keeps_word_ids_and_remove_index() -> None:
         voc.index(0, ids0)
     with pytest.raises(InputError):
         voc.add(99, np.zeros((3, 16), np.uint8))
+
+
+def test_nearest_is_the_exact_hamming_minimum_over_active_words_lowest_id_on_ties() -> None:
+    rng = np.random.default_rng(3)
+    voc = Vocabulary(word_max_hamming=40)
+    base = _desc(rng, 300)
+    voc.add(0, base)
+    voc.add(1, _desc(rng, 200))
+    voc.remove(1)  # its words are inactive now
+    words = voc.words
+    # queries near some words, plus exact duplicates of word rows (distance 0) and random ones
+    q = np.concatenate([_flip(rng, base[:50], 12), base[50:60], _desc(rng, 40)])
+    ids, dist = voc.nearest(q)
+    active = np.arange(300)  # node 0's words (ids 0..299) are the only active ones
+    ref = np.bitwise_count(q[:, None, :] ^ words[active][None, :, :]).sum(axis=2)
+    np.testing.assert_array_equal(dist, ref.min(axis=1))
+    np.testing.assert_array_equal(ids, active[ref.argmin(axis=1)])  # argmin: the first minimum
+    assert np.all(dist[50:60] == 0) and np.all(ids[50:60] == np.arange(50, 60))
+    # a tie: two identical words, the lower id wins
+    voc2 = Vocabulary(word_max_hamming=0)
+    voc2.add(0, np.concatenate([base[:1], base[:1]]))  # one batch: both copies become words 0 and 1
+    assert len(voc2) == 2
+    np.testing.assert_array_equal(voc2.nearest(base[:1]), ([0], [0]))
+    assert voc.nearest(np.zeros((0, 32), np.uint8))[0].shape == (0,)
