@@ -4,7 +4,9 @@ Dissertation "UAV Navigation in GNSS-denied Environments" §4.1.1, Figure 13 (RT
 
 1. feature detection - GFTT corners where the depth is valid (``_extract``);
 2. feature description - ORB descriptors of those corners, each lifted to 3-D with its depth;
-3. motion prediction - constant velocity; the feature map is projected into the new image (``_project``);
+3. motion prediction - constant velocity, the rotation from the gyro when IMU rates are given (``add_gyro``,
+   ``slam/gyro.py``; then also a rotation prior in step 5); the feature map is projected into the new image
+   (``_project``);
 4. feature matching - descriptors matched against the *feature map* (3-D points + descriptors from the
    last key frames) within a window around each projected point (``_match``);
 5. motion estimation - PnP RANSAC against the map, then Levenberg-Marquardt refinement (``_estimate``);
