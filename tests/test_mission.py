@@ -16,7 +16,7 @@ import yaml
 
 from skyscout.errors import InputError
 from skyscout.geometry import R_BODY_OPTICAL, make_T
-from skyscout.planning.route import grid_route
+from skyscout.planning.route import RouteCheck, grid_route
 from skyscout.report.rerun_log import RERUN_AVAILABLE
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.slam.mapping import CellState, OccupancyGrid2D
@@ -158,6 +158,24 @@ def test_route_goes_through_the_gap_with_clearance_and_fails_when_closed() -> No
     closed = OccupancyGrid2D(np.where(np.arange(120)[None, :] // 2 == 30, CellState.OCCUPIED, grid.data)
                              .astype(np.int8), (0.0, 0.0), 0.05)
     assert grid_route(closed, np.array([1.0, 1.0]), np.array([5.0, 1.0]), 0.35) is None
+
+
+def test_route_check_agrees_with_grid_route_on_open_closed_and_narrow_gaps() -> None:
+    """``RouteCheck`` (one labelling) says yes exactly where ``grid_route`` finds a route."""
+    grid = _corridor_grid()
+    closed = OccupancyGrid2D(np.where(np.arange(120)[None, :] // 2 == 30, CellState.OCCUPIED, grid.data)
+                             .astype(np.int8), (0.0, 0.0), 0.05)
+    rng = np.random.default_rng(0)
+    goals = np.column_stack([rng.uniform(0.1, 5.9, 60), rng.uniform(0.1, 3.9, 60)])
+    start = np.array([1.0, 1.0])
+    for g, clearance in ((grid, 0.35), (grid, 0.65), (closed, 0.35)):  # 0.65 m: the 1.2 m gap is too narrow
+        check = RouteCheck(g, start, clearance)
+        got = [check.check(goal) for goal in goals]
+        want = [grid_route(g, start, goal, clearance) is not None for goal in goals]
+        assert got == want
+        far_side = [w for goal, w in zip(goals, want) if goal[0] > 3.8]
+        assert any(far_side) is (g is grid and clearance == 0.35)
+    assert not RouteCheck(grid, start, 0.35).check(np.array([50.0, 1.0]))  # off the grid
 
 
 class _FakeAutopilot:

@@ -181,6 +181,25 @@ def test_an_unreachable_goal_point_falls_back_to_a_reachable_cell_of_the_same_fr
         assert sel.complete and sel.unreachable_goals == [door.centroid_cell_xy_m]
 
 
+def test_a_goal_without_a_route_falls_back_to_a_cell_with_one_or_is_passed_over_unmarked() -> None:
+    door = line_frontier(3.0, 2.0, 3.0)  # centroid cell (3.025, 2.525)
+    other = frontier(-3.0, 2.5)  # behind the vehicle: another quadrant, chosen only when the door is not
+    sel = FrontierSelector((0.0, 2.5))
+    got = sel.select([door, other], (0.0, 2.5), lambda g: True, lambda g: bool(g[1] < 2.3))
+    assert got is not None and got.frontier is door and got.goal_xy_m[1] < 2.3
+    # no cell of the door has a route: passed over (not marked unreachable), the other frontier is chosen
+    sel = FrontierSelector((0.0, 2.5))
+    got = sel.select([door, other], (0.0, 2.5), lambda g: True, lambda g: bool(g[0] < 0))
+    assert got is not None and got.frontier is other and sel.unreachable_goals == []
+    assert "1 without a route" in sel.reason
+    # with a route later (the map opened one), the door is a candidate again
+    assert sel.select([door], (-3.0, 2.5), lambda g: True, lambda g: True).frontier is door  # type: ignore[union-attr]
+    # unreachable by the occupied-voxel check (§4.5) stays marked for good, route or not
+    sel = FrontierSelector((0.0, 2.5))
+    assert sel.select([door], (0.0, 2.5), lambda g: False, lambda g: True) is None
+    assert sel.unreachable_goals == [door.centroid_cell_xy_m] and sel.complete
+
+
 def test_only_frontiers_near_the_last_goal_left() -> None:
     sel = FrontierSelector((0.0, 0.0), config=ExploreConfig(chosen_radius_m=0.2))
     A = frontier(2.0, 0.0)

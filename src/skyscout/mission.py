@@ -19,7 +19,7 @@ import numpy as np
 from skyscout.autopilot.base import Autopilot
 from skyscout.config import MissionConfig
 from skyscout.explore.selection import FrontierSelector, Outcome
-from skyscout.planning.route import grid_route
+from skyscout.planning.route import RouteCheck, grid_route
 from skyscout.stack import NavStack
 
 log = logging.getLogger(__name__)
@@ -197,7 +197,17 @@ class Mission:
         if fr is None:
             return
         z = self.config.takeoff_altitude_m
-        sel = self.selector.select(fr, position_m[:2], lambda g: self.stack.is_reachable(g, z))
+        routes: list[RouteCheck] = []
+
+        def has_route(goal_xy: np.ndarray) -> bool:  # the same open cells as _plan_route's fallback clearance
+            if not routes:
+                with self.stack._timed("route"):
+                    routes.append(RouteCheck(self.stack.grid, position_m[:2],
+                                             self.stack.settings.planning.vff.vehicle_radius_m))
+            return routes[0].check(goal_xy)
+
+        sel = self.selector.select(fr, position_m[:2], lambda g: self.stack.is_reachable(g, z),
+                                   has_route if self.stack.grid is not None else None)
         if sel is None:
             if self.selector.outcome == Outcome.ONLY_NEAR_LAST_GOAL and self._near_only < 2:
                 self._near_only += 1  # frontiers remain only next to the last goal: look again once more

@@ -27,6 +27,11 @@ Reachability: the caller may pass ``is_reachable(goal_xy) -> bool`` (the local p
 check, §4.5). It is asked lazily, nearest candidate first; a goal it refuses is marked unreachable, and
 every frontier whose goal lies within ``unreachable_radius_m`` of a marked goal is skipped from then on.
 
+Routes (our addition): the caller may also pass ``has_route(goal_xy) -> bool`` (is there a route through
+known free space from the vehicle, ``planning.route.RouteCheck``). A goal with no route is replaced by
+another cell of its frontier that has one; a frontier none of whose cells has a route is passed over in
+this call but not marked unreachable (the map may open one later).
+
 Failed attempts (our addition): a goal the vehicle did not reach (``mark_failed``: timeout, repeated
 reactive stops, no route, VFF stuck) is not a visit, so its frontier is not counted as chosen; it is only
 deferred. Frontiers near a failed goal are candidates again once no fresh frontier is left in any quadrant,
@@ -173,15 +178,27 @@ class FrontierSelector:
         return False
 
     def _reachable_goal(self, frontier: Frontier, goal: tuple[float, float],
-                        is_reachable: Callable[[np.ndarray], bool]) -> tuple[float, float] | None:
-        """``goal`` if reachable, else the frontier cell nearest to it that is (cells ``alternative_spacing_m``
-        apart, at most ``alternative_goals`` asked), else None. A doorway's centroid cell often lies next to
-        its frame: the frontier is still reachable through its middle."""
-        if bool(is_reachable(np.array(goal))):
-            return goal
+                        is_reachable: Callable[[np.ndarray], bool],
+                        has_route: Callable[[np.ndarray], bool] | None = None,
+                        ) -> tuple[tuple[float, float] | None, bool]:
+        """(``goal`` if reachable, else the frontier cell nearest to it that is (cells ``alternative_spacing_m``
+        apart, at most ``alternative_goals`` asked), else None; whether any asked cell passed ``is_reachable``).
+        Reachable = ``is_reachable`` and, when given, ``has_route``. A doorway's centroid cell often lies next
+        to its frame: the frontier is still reachable through its middle."""
+        passed = False
+
+        def ok(p: np.ndarray) -> bool:
+            nonlocal passed
+            if not bool(is_reachable(p)):
+                return False
+            passed = True
+            return has_route is None or bool(has_route(p))
+
+        if ok(np.array(goal)):
+            return goal, True
         cfg = self.config
         if cfg.alternative_goals == 0 or not frontier.resolution_m > 0:
-            return None
+            return None, passed
         xy = frontier.cells_xy_m()
         order = np.argsort(np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1]), kind="stable")
         asked: list[np.ndarray] = []
@@ -194,12 +211,12 @@ class FrontierSelector:
             if self.attempts_failed((float(p[0]), float(p[1]))) >= cfg.max_attempts:
                 continue  # a fallback cell that failed as often as a goal may: not again
             asked.append(p)
-            if bool(is_reachable(p.copy())):
+            if ok(p.copy()):
                 log.debug("frontier goal (%.2f, %.2f) unreachable: its cell (%.2f, %.2f) is used", *goal, *p)
-                return float(p[0]), float(p[1])
+                return (float(p[0]), float(p[1])), True
             if len(asked) >= cfg.alternative_goals:
                 break
-        return None
+        return None, passed
 
     def _remember(self, frontier: Frontier) -> None:
         self.chosen_centroids.append(frontier.centroid_xy_m)
@@ -210,6 +227,7 @@ class FrontierSelector:
         frontiers: FrontierResult | Iterable[Frontier],
         position_xy_m: Any,
         is_reachable: Callable[[np.ndarray], bool] | None = None,
+        has_route: Callable[[np.ndarray], bool] | None = None,
     ) -> Selection | None:
         """The next goal, or None (see ``outcome`` / ``reason``: complete, or only near ones left)."""
         cfg = self.config
@@ -238,9 +256,10 @@ class FrontierSelector:
                     deferred.append(item)
                 else:
                     n_exhausted += 1
-        sel, n_unreachable = self._pick(candidates, is_reachable, len(items), n_chosen, n_unreachable, retry=False)
+        checks = (is_reachable, has_route)
+        sel, n_unreachable = self._pick(candidates, checks, len(items), n_chosen, n_unreachable, retry=False)
         if sel is None and self.outcome is Outcome.COMPLETE and deferred:
-            sel, _ = self._pick(deferred, is_reachable, len(items), n_chosen, n_unreachable, retry=True)
+            sel, _ = self._pick(deferred, checks, len(items), n_chosen, n_unreachable, retry=True)
         if sel is None:
             self.reason += f", {n_exhausted} failed {cfg.max_attempts} times"
             log.info("frontier selection: %s (%s)", self.outcome.value, self.reason)  # type: ignore[union-attr]
@@ -249,7 +268,7 @@ class FrontierSelector:
     def _pick(
         self,
         candidates: list[tuple[int, float, int, Frontier, tuple[float, float]]],
-        is_reachable: Callable[[np.ndarray], bool] | None,
+        checks: tuple[Callable[[np.ndarray], bool] | None, Callable[[np.ndarray], bool] | None],
         n_items: int,
         n_chosen: int,
         n_unreachable: int,
@@ -258,7 +277,10 @@ class FrontierSelector:
         """Criteria (a) and (c) over ``candidates``; sets ``outcome`` / ``reason``. Returns the selection and
         ``n_unreachable`` plus the goals the reachability check refused here."""
         cfg = self.config
-        n_near = 0
+        is_reachable, has_route = checks
+        if is_reachable is None and has_route is not None:
+            is_reachable = lambda g: True
+        n_near = n_no_route = 0
         passed: list[int] = []
         for k in range(4):
             q = (self.quadrant + k) % 4
@@ -267,7 +289,11 @@ class FrontierSelector:
             n_near += len(in_q) - len(eligible)
             for _, dist, _, f, goal in eligible:
                 if is_reachable is not None:
-                    reachable = self._reachable_goal(f, goal, is_reachable)
+                    reachable, any_passed = self._reachable_goal(f, goal, is_reachable, has_route)
+                    if reachable is None and any_passed:  # reachable but no route now: not marked
+                        n_no_route += 1
+                        log.debug("frontier goal (%.2f, %.2f): no route to any of its cells now", *goal)
+                        continue
                     if reachable is None:
                         self.unreachable_goals.append(goal)
                         n_unreachable += 1
@@ -283,15 +309,16 @@ class FrontierSelector:
                 again = f"retry after {self.attempts_failed(goal)} failed attempt(s): " if retry else ""
                 self.reason = (f"{again}quadrant {q}: nearest eligible frontier to the last goal ({dist:.2f} m, "
                                f"size {f.size}); passed over quadrants {passed}; skipped {n_chosen} chosen, "
-                               f"{n_unreachable} unreachable, {n_near} nearer than {cfg.min_goal_distance_m} m")
+                               f"{n_unreachable} unreachable, {n_no_route} without a route, {n_near} nearer "
+                               f"than {cfg.min_goal_distance_m} m")
                 sel = Selection(f, goal, q, dist, self.reason)
                 self.history.append(sel)
                 return sel, n_unreachable
             passed.append(q)
         self.outcome = Outcome.ONLY_NEAR_LAST_GOAL if n_near else Outcome.COMPLETE
         self.reason = (f"no eligible frontier in any quadrant: {n_items} frontiers, {n_chosen} chosen, "
-                       f"{n_unreachable} unreachable, {n_near} nearer than {cfg.min_goal_distance_m} m "
-                       f"to the last goal")
+                       f"{n_unreachable} unreachable, {n_no_route} without a route, {n_near} nearer than "
+                       f"{cfg.min_goal_distance_m} m to the last goal")
         return None, n_unreachable
 
 

@@ -10,7 +10,7 @@ per step, then a descent of the distance field from the start.
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import binary_dilation, distance_transform_edt
+from scipy.ndimage import binary_dilation, distance_transform_edt, label
 
 from skyscout.slam.mapping import CellState, OccupancyGrid2D
 
@@ -28,6 +28,39 @@ def _nearest_open(open_: np.ndarray, rc: tuple[int, int], radius: int) -> tuple[
     return int(rr[k] + r0), int(cc[k] + c0)
 
 
+def _open_cells(grid: OccupancyGrid2D, clearance_m: float) -> np.ndarray:
+    """(H, W) bool: FREE cells farther than ``clearance_m`` from every OCCUPIED cell."""
+    data = grid.data
+    return (data == CellState.FREE) & (distance_transform_edt(data != CellState.OCCUPIED) * grid.resolution_m
+                                       > clearance_m)
+
+
+class RouteCheck:
+    """Which goals ``grid_route`` can reach from a start, without planning each route: the open cells
+    (as ``grid_route`` sees them) 4-connected to the start's. ``check(goal_xy_m)`` moves the goal to the
+    nearest open cell within twice the clearance, as ``grid_route`` does. One labelling per instance."""
+
+    def __init__(self, grid: OccupancyGrid2D, start_xy_m: np.ndarray, clearance_m: float = 0.35) -> None:
+        self.grid = grid
+        self._open = _open_cells(grid, clearance_m)
+        self._radius = max(1, int(np.ceil(2 * clearance_m / grid.resolution_m)))
+        h, w = self._open.shape
+        s = tuple(int(v) for v in grid.index_of(np.asarray(start_xy_m, float)[:2])[0])
+        start = None
+        if 0 <= s[0] < h and 0 <= s[1] < w:
+            start = s if self._open[s] else _nearest_open(self._open, s, self._radius)
+        labels, _ = label(self._open, structure=_CROSS)
+        self._reached = labels == labels[start] if start is not None else np.zeros((h, w), bool)
+
+    def check(self, goal_xy_m: np.ndarray) -> bool:
+        h, w = self._open.shape
+        g = tuple(int(v) for v in self.grid.index_of(np.asarray(goal_xy_m, float)[:2])[0])
+        if not (0 <= g[0] < h and 0 <= g[1] < w):
+            return False
+        g2 = g if self._open[g] else _nearest_open(self._open, g, self._radius)
+        return g2 is not None and bool(self._reached[g2])
+
+
 def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndarray, clearance_m: float = 0.35,
                spacing_m: float = 0.5, max_steps: int = 4000) -> np.ndarray | None:
     """(K, 2) world x, y sub-goals from start to goal through FREE cells at least ``clearance_m`` from any
@@ -38,9 +71,7 @@ def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndar
     """
     data = grid.data
     res = grid.resolution_m
-    free = data == CellState.FREE
-    clear = distance_transform_edt(data != CellState.OCCUPIED) * res > clearance_m
-    open_ = free & clear
+    open_ = _open_cells(grid, clearance_m)
     h, w = data.shape
     s = tuple(int(v) for v in grid.index_of(np.asarray(start_xy_m, float)[:2])[0])
     g = tuple(int(v) for v in grid.index_of(np.asarray(goal_xy_m, float)[:2])[0])
