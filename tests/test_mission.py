@@ -160,6 +160,41 @@ def test_route_goes_through_the_gap_with_clearance_and_fails_when_closed() -> No
     assert grid_route(closed, np.array([1.0, 1.0]), np.array([5.0, 1.0]), 0.35) is None
 
 
+def _dilation_wavefront(open_: np.ndarray, g: tuple[int, int]) -> np.ndarray:
+    """Reference: the wavefront as one 4-neighbour dilation of the reached set per step (the old code)."""
+    from scipy.ndimage import binary_dilation
+
+    cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], bool)
+    dist = np.full(open_.shape, -1, np.int32)
+    reached = np.zeros(open_.shape, bool)
+    reached[g], dist[g] = True, 0
+    for k in range(1, 10000):
+        grown = binary_dilation(reached, cross) & open_ & ~reached
+        if not grown.any():
+            break
+        dist[grown] = k
+        reached |= grown
+    return dist
+
+
+def test_wavefront_bfs_gives_the_distances_of_the_dilation_wavefront() -> None:
+    from skyscout.planning.route import _wavefront
+
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        open_ = rng.random((60, 80)) > 0.3
+        g, s = (int(rng.integers(60)), int(rng.integers(80))), (int(rng.integers(60)), int(rng.integers(80)))
+        open_[g] = open_[s] = True
+        ref = _dilation_wavefront(open_, g)
+        got = _wavefront(open_, g, s, 100000)
+        assert got[s] == ref[s]
+        np.testing.assert_array_equal(got[got >= 0], ref[got >= 0])  # every distance it gives is right ...
+        if ref[s] >= 0:  # ... and it gives all of them up to the start's
+            assert np.all(got[(ref >= 0) & (ref <= ref[s])] >= 0)
+        if not 0 <= ref[s] <= 4:  # a cap of 5 steps: exactly the cells within 4
+            np.testing.assert_array_equal(_wavefront(open_, g, s, 5) >= 0, (ref >= 0) & (ref <= 4))
+
+
 def test_route_check_agrees_with_grid_route_on_open_closed_and_narrow_gaps() -> None:
     """``RouteCheck`` (one labelling) says yes exactly where ``grid_route`` finds a route."""
     grid = _corridor_grid()

@@ -3,14 +3,16 @@
 The dissertation's planner is the VFF alone (§4.5), whose known weakness is local minima. Here the VFF
 stays the local planner (it keeps the vehicle off obstacles and reacts to the newest map), but it is led
 along a breadth-first wavefront route through known free space with the vehicle's clearance, so it
-never has to escape a dead end on its own. The wavefront is vectorised: one dilation of the reached set
-per step, then a descent of the distance field from the start.
+never has to escape a dead end on its own. The wavefront is a breadth-first search compiled with numba
+(linear in the cells; the dilation-per-step version it replaced was linear in cells x route length and
+gave the same distances), then a descent of the distance field from the start.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
-from scipy.ndimage import binary_dilation, distance_transform_edt, label
+from scipy.ndimage import distance_transform_edt, label
 
 from skyscout.slam.mapping import CellState, OccupancyGrid2D
 
@@ -61,6 +63,39 @@ class RouteCheck:
         return g2 is not None and bool(self._reached[g2])
 
 
+@numba.njit(cache=True, nogil=True)
+def _wavefront(open_: np.ndarray, goal: tuple[int, int], start: tuple[int, int], max_steps: int) -> np.ndarray:
+    """(H, W) int32 breadth-first steps from ``goal`` through 4-connected ``open_`` cells (-1: not reached),
+    complete up to the start's distance (then it stops) and at most ``max_steps - 1``."""
+    h, w = open_.shape
+    dist = np.full((h, w), -1, np.int32)
+    queue = np.empty(h * w, np.int64)
+    head, tail = 0, 1
+    queue[0] = goal[0] * w + goal[1]
+    dist[goal[0], goal[1]] = 0
+    while head < tail:
+        k = queue[head]
+        head += 1
+        r, c = k // w, k % w
+        if r == start[0] and c == start[1]:
+            break
+        d = dist[r, c] + 1
+        if d >= max_steps:
+            continue
+        for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            rr, cc = r + dr, c + dc
+            if 0 <= rr < h and 0 <= cc < w and open_[rr, cc] and dist[rr, cc] < 0:
+                dist[rr, cc] = d
+                queue[tail] = rr * w + cc
+                tail += 1
+    return dist
+
+
+def warmup() -> None:
+    """Compile (or load from numba's cache) the wavefront before the mission's clock matters."""
+    _wavefront(np.ones((2, 2), bool), (0, 0), (1, 1), 10)
+
+
 def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndarray, clearance_m: float = 0.35,
                spacing_m: float = 0.5, max_steps: int = 4000) -> np.ndarray | None:
     """(K, 2) world x, y sub-goals from start to goal through FREE cells at least ``clearance_m`` from any
@@ -84,19 +119,8 @@ def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndar
     if s is None or g is None:
         return None
     # wavefront from the goal: dist[r, c] = 4-connected steps to the goal through open cells
-    dist = np.full((h, w), -1, np.int32)
-    reached = np.zeros((h, w), bool)
-    reached[g] = True
-    dist[g] = 0
-    for k in range(1, max_steps):
-        grown = binary_dilation(reached, _CROSS) & open_ & ~reached
-        if not grown.any():
-            break
-        dist[grown] = k
-        reached |= grown
-        if reached[s]:
-            break
-    if not reached[s]:
+    dist = _wavefront(open_, g, s, max_steps)
+    if dist[s] < 0:
         return None
     # descend from the start
     path = [s]

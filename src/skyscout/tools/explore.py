@@ -96,8 +96,10 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     run.event(0.0, "start", scene=scene.name, seed=settings.run.seed, estimator=estimator, height_block=use_height)
     stack = NavStack(settings, estimator=estimator, use_height=use_height)
     from skyscout.explore.frontiers import warmup
+    from skyscout.planning.route import warmup as warmup_route
 
     warmup()  # compile the WFD kernel before the clock matters
+    warmup_route()  # and the route's wavefront
     rr = None
     if rerun_path is not None:
         from skyscout.report.rerun_log import open_rerun
