@@ -124,8 +124,9 @@ def test_pose_jump_against_odometry_prior_is_rejected(scene: tuple[Features, Fea
 
 
 def test_jump_bound_counts_drift_since_the_last_loop_not_since_take_off(scene: tuple[Features, Features]) -> None:
-    """After 40 m of flight a true loop is accepted; 2 m later the same place is seen with the query 1.5 m
-    off. The path since take-off (~42 m) would allow 4.7 m; the drift since the last loop (~2 m) allows 0.7 m."""
+    """After 40 m of flight a true loop is accepted; 2 m later the same place is seen with the query 0.4 m
+    off. The path since take-off (~42 m) would allow 0.62 m; the drift since the last loop (~2 m) allows
+    0.22 m (0.2 m + 1 % of the path)."""
     fa, fb = scene
     rng = np.random.default_rng(4)
     mem = Memory(MemoryConfig(stm_size=2))
@@ -140,7 +141,7 @@ def test_jump_bound_counts_drift_since_the_last_loop_not_since_take_off(scene: t
     for i in range(2):
         mem.add(11.0 + i, T_WB @ make_T(np.eye(3), np.array([0.5 * (i + 1), 0.0, 0.0])), _filler(rng))
     off = T_WB.copy()
-    off[:3, 3] += [1.5, 0.0, 0.0]
+    off[:3, 3] += [0.4, 0.0, 0.0]
     q2 = mem.add(13.0, off, fb)
     assert q2.path_m - mem.node(1).path_m > 40.0
     res = lc.detect(q2.id, K)

@@ -62,12 +62,14 @@ class LoopClosureConfig(_Block):
     guided_min_inliers: int = Field(8, ge=4)
     # --- consistency with the map (the query node's current pose = odometry prior)
     check_prior: bool = True
-    max_jump_m: float = Field(0.5, gt=0.0)  # allowed pose jump = max_jump_m + drift_ratio * path length
-    # 3 % of the path: 2-3x the odometry's measured drift (docs/odometry.md); 10 % let a rigidly consistent
-    # look-alike 1.4 m away through after ~10 m without a loop (a room mission, docs/mission.md)
-    drift_ratio: float = Field(0.03, ge=0.0)
-    max_jump_deg: float = Field(15.0, gt=0.0)  # allowed rotation jump = max_jump_deg + drift_deg_per_m * path
-    drift_deg_per_m: float = Field(2.0, ge=0.0)
+    max_jump_m: float = Field(0.2, gt=0.0)  # allowed pose jump = max_jump_m + drift_ratio * path length
+    # 1 % of the path and 2 deg + 0.02 deg/m: >= 3x the drift of the missions' gyro-aided odometry (room and
+    # L-shape: <= 8 cm and <= 1 deg over 50-100 m) and of the images alone (<= 1.8 deg). 0.5 m + 3 % and
+    # 15 deg + 2 deg/m let a look-alike 84 cm / 6.4 deg away through after 47 m without a loop (room seed 7,
+    # docs/mission.md); 10 % had let a 1.4 m one through after ~10 m
+    drift_ratio: float = Field(0.01, ge=0.0)
+    max_jump_deg: float = Field(2.0, gt=0.0)  # allowed rotation jump = max_jump_deg + drift_deg_per_m * path
+    drift_deg_per_m: float = Field(0.02, ge=0.0)
     # --- loop-link information (GTSAM tangent order: rotation rad, then translation m)
     sigma_rot_rad: float = Field(0.01, gt=0.0)
     sigma_trans_m: float = Field(0.02, gt=0.0)
