@@ -181,6 +181,27 @@ def test_an_unreachable_goal_point_falls_back_to_a_reachable_cell_of_the_same_fr
         assert sel.complete and sel.unreachable_goals == [door.centroid_cell_xy_m]
 
 
+def test_a_retry_goes_to_another_cell_of_the_frontier_away_from_the_failed_goal() -> None:
+    wall = line_frontier(3.0, 1.0, 4.0)  # 3 m long; centroid cell (3.025, 2.525)
+    sel = FrontierSelector((0.0, 2.5))
+    first = sel.select([wall], (0.0, 2.5))
+    assert first is not None and first.goal_xy_m == wall.centroid_cell_xy_m
+    sel.mark_failed(first.goal_xy_m)  # e.g. three reactive stops in front of something there
+    sel.last_goal_xy_m = None
+    again = sel.select([wall], (0.0, 2.5))
+    assert again is not None and "from another cell" in again.reason
+    gap = abs(again.goal_xy_m[1] - first.goal_xy_m[1])
+    assert ExploreConfig().unreachable_radius_m < gap < 0.6  # the nearest cell clear of the failed one
+    # a short frontier has no such cell: the retry goes to the same goal
+    short = line_frontier(3.0, 2.3, 2.7)
+    sel = FrontierSelector((0.0, 2.5))
+    g = sel.select([short], (0.0, 2.5)).goal_xy_m  # type: ignore[union-attr]
+    sel.mark_failed(g)
+    sel.last_goal_xy_m = None
+    retry = sel.select([short], (0.0, 2.5))
+    assert retry is not None and retry.goal_xy_m == g and "another cell" not in retry.reason
+
+
 def test_a_goal_without_a_route_falls_back_to_a_cell_with_one_or_is_passed_over_unmarked() -> None:
     door = line_frontier(3.0, 2.0, 3.0)  # centroid cell (3.025, 2.525)
     other = frontier(-3.0, 2.5)  # behind the vehicle: another quadrant, chosen only when the door is not

@@ -35,8 +35,9 @@ this call but not marked unreachable (the map may open one later).
 Failed attempts (our addition): a goal the vehicle did not reach (``mark_failed``: timeout, repeated
 reactive stops, no route, VFF stuck) is not a visit, so its frontier is not counted as chosen; it is only
 deferred. Frontiers near a failed goal are candidates again once no fresh frontier is left in any quadrant,
-nearest first, until ``max_attempts`` attempts near that place have failed. Only the occupied-voxel check
-(``is_reachable``, §4.5) marks a goal unreachable for good.
+nearest first, until ``max_attempts`` attempts near that place have failed. A retry goes to the frontier's
+cell nearest the failed goal that has no failed attempt near it, if there is one (``_fresh_cell``). Only the
+occupied-voxel check (``is_reachable``, §4.5) marks a goal unreachable for good.
 
 Exploration is complete (``Outcome.COMPLETE``) when no quadrant holds an unchosen, not-unreachable
 frontier and no failed one has attempts left. If the only such frontiers are within
@@ -218,6 +219,31 @@ class FrontierSelector:
                 break
         return None, passed
 
+    def _fresh_cell(self, frontier: Frontier, goal: tuple[float, float],
+                    is_reachable: Callable[[np.ndarray], bool] | None,
+                    has_route: Callable[[np.ndarray], bool] | None) -> tuple[float, float] | None:
+        """For a retry: the frontier cell nearest ``goal`` with no failed attempt near it (farther than
+        ``unreachable_radius_m`` from every failed goal) that passes the checks, or None. A goal that failed
+        (e.g. three reactive stops in front of the same obstacle) would likely fail the same way again."""
+        cfg = self.config
+        if cfg.alternative_goals == 0 or not frontier.resolution_m > 0:
+            return None
+        xy = frontier.cells_xy_m()
+        order = np.argsort(np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1]), kind="stable")
+        asked: list[np.ndarray] = []
+        for i in order:
+            p = xy[i]
+            if self.attempts_failed((float(p[0]), float(p[1]))) > 0:
+                continue
+            if any(np.hypot(*(p - q)) < cfg.alternative_spacing_m for q in asked):
+                continue
+            asked.append(p)
+            if (is_reachable is None or is_reachable(p.copy())) and (has_route is None or has_route(p.copy())):
+                return float(p[0]), float(p[1])
+            if len(asked) >= cfg.alternative_goals:
+                break
+        return None
+
     def _remember(self, frontier: Frontier) -> None:
         self.chosen_centroids.append(frontier.centroid_xy_m)
         self._chosen_cells.append(cKDTree(frontier.cells_xy_m()) if frontier.resolution_m > 0 else None)
@@ -288,7 +314,12 @@ class FrontierSelector:
             eligible = [c for c in in_q if c[1] >= cfg.min_goal_distance_m]
             n_near += len(in_q) - len(eligible)
             for _, dist, _, f, goal in eligible:
-                if is_reachable is not None:
+                dist_goal = goal
+                fresh = self._fresh_cell(f, goal, is_reachable, has_route) if retry else None
+                if fresh is not None:
+                    log.debug("retry of (%.2f, %.2f) from another cell (%.2f, %.2f)", *goal, *fresh)
+                    goal = fresh
+                elif is_reachable is not None:
                     reachable, any_passed = self._reachable_goal(f, goal, is_reachable, has_route)
                     if reachable is None and any_passed:  # reachable but no route now: not marked
                         n_no_route += 1
@@ -306,7 +337,8 @@ class FrontierSelector:
                 self._remember(f)
                 self.last_goal_xy_m = goal
                 self.outcome = Outcome.SELECTED
-                again = f"retry after {self.attempts_failed(goal)} failed attempt(s): " if retry else ""
+                again = (f"retry after {self.attempts_failed(dist_goal)} failed attempt(s)"
+                         f"{' from another cell' if fresh is not None else ''}: " if retry else "")
                 self.reason = (f"{again}quadrant {q}: nearest eligible frontier to the last goal ({dist:.2f} m, "
                                f"size {f.size}); passed over quadrants {passed}; skipped {n_chosen} chosen, "
                                f"{n_unreachable} unreachable, {n_no_route} without a route, {n_near} nearer "
