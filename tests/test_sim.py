@@ -190,6 +190,35 @@ def test_arming_needs_vision_and_vision_loss_lands(room):
     assert np.linalg.norm(p[:2] - [room.spawn.x, room.spawn.y]) < 0.5  # where it believed it was
 
 
+def test_landing_is_detected_although_the_vision_height_jitters_on_the_ground(room):
+    """On the floor the external-navigation z may jump by tens of cm (the rangefinder below its range): the
+    land detector (ArduCopter's: throttle low, no acceleration, slow descent, 1 s) must still disarm."""
+    rng = np.random.default_rng(0)
+
+    def jittery(gt):
+        T = gt.T_world_body.copy()
+        if T[2, 3] < 0.3:  # near the floor: the fused z jumps between readings
+            T[2, 3] += rng.uniform(-0.3, 0.1)
+        return PoseEstimate(gt.t, T)
+
+    flight = SimFlight(room, load_settings(None, ["run.seed=3"]), vision=jittery)
+    ap, sim = flight.autopilot, flight.sim
+    landed_t = None
+    while flight.t < 20.0 and not (sim.step_index > 2000 and ap.mode == FlightMode.DISARMED):
+        flight.step()
+        if sim.step_index == 300:
+            ap.arm()
+            ap.takeoff(1.0)
+        if sim.step_index == 2000:
+            assert sim.ground_truth().T_world_body[2, 3] > 0.8  # flying
+            ap.land()
+        if sim.step_index > 2000 and landed_t is None and sim.ground_truth().T_world_body[2, 3] < 0.15:
+            landed_t = flight.t
+    assert ap.mode == FlightMode.DISARMED and sim.crash is None
+    assert landed_t is not None and flight.t - landed_t < 4.0
+    assert sim.ground_truth().T_world_body[2, 3] < 0.2
+
+
 def test_a_hard_landing_is_a_crash_and_a_gentle_one_is_not(room):
     sim = Simulator(room, Settings().sim, seed=8, render=False)
     place(sim, 2.0, 2.0, 2.5)  # motors off from 2.5 m: about 6.6 m/s at the floor

@@ -63,6 +63,7 @@ class NavEstimator:
         self.initialised = False
         self.last_vision_t = -math.inf
         self.omega_body = np.zeros(3)
+        self.acc_world = np.zeros(3)  # the last IMU sample's acceleration in the world frame, gravity removed
         self._last_imu_t: float | None = None
 
     def predict(self, imu: ImuSample) -> None:
@@ -83,6 +84,7 @@ class NavEstimator:
             up_est = self.R_world_body.T[:, 2]
             self.R_world_body = self.R_world_body @ so3_exp(self._k_grav * cross3(up_est, up_meas))
         acc_world = self.R_world_body @ a - np.array([0.0, 0.0, GRAVITY_M_S2])
+        self.acc_world = acc_world
         F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
         B = np.array([0.5 * dt * dt, dt, 0.0])
         Q = np.diag([self._qa * dt**3 / 3.0, self._qa * dt, self._qb * dt])  # continuous white accel noise

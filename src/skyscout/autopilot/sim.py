@@ -19,7 +19,12 @@ from skyscout.errors import AutopilotError
 from skyscout.messages import ImuSample, PoseEstimate
 
 IDLE_THRUST_FRACTION = 0.05  # motors spin at idle when armed on the ground
-LAND_DETECT_S = 0.5
+# ArduCopter's land detector (land_detector.cpp): throttle low, descent rate below 1 m/s and the earth-frame
+# acceleration, low-passed at 1 Hz, below 1 m/s^2, all for LAND_DETECTOR_TRIGGER_SEC = 1 s
+LAND_DETECT_S = 1.0
+LAND_MAX_DESCENT_M_S = 1.0
+LAND_ACCEL_MAX_M_S2 = 1.0
+LAND_ACCEL_LPF_HZ = 1.0
 
 
 class SimAutopilot:
@@ -36,6 +41,8 @@ class SimAutopilot:
         self._t = 0.0
         self._last_t: float | None = None
         self._land_timer = 0.0
+        self._land_acc_lpf = np.zeros(3)
+        self._land_thrust_lpf = 1.0  # rotor thrust / hover thrust, low-passed like the acceleration
         self._events: list[AutopilotEvent] = []
         self._hover_thrust_n = vehicle.mass_kg * GRAVITY_M_S2
         self.motors_n = np.zeros(4)
@@ -143,13 +150,22 @@ class SimAutopilot:
         p = self.estimator.position_m
         self.target_m = np.array([p[0], p[1], p[2]])
         self._land_timer = 0.0
+        self._land_acc_lpf = np.zeros(3)
+        self._land_thrust_lpf = 1.0
         self._set_mode(FlightMode.LAND, why)
 
     def _detect_landing(self, dt: float) -> None:
-        # ArduPilot's land detector: descent commanded but stopped, throttle below hover, for a while
-        still = abs(self.estimator.velocity_m_s[2]) < 0.1
-        low = self.controller.last_thrust_n < 0.9 * self._hover_thrust_n
-        self._land_timer = self._land_timer + dt if (still and low) else 0.0
+        # ArduPilot's land detector: descent commanded, throttle below hover, not accelerating, not falling
+        # fast, for a while. The IMU, not the position estimate, says the vehicle stopped: on the ground an
+        # external-navigation z that jitters by 10-30 cm (the rangefinder below its range) kept a 0.1 m/s
+        # velocity test from ever passing (a room mission never disarmed and took off again, docs/mission.md)
+        a = dt / (dt + 1.0 / (2.0 * np.pi * LAND_ACCEL_LPF_HZ)) if dt > 0 else 0.0
+        self._land_acc_lpf = self._land_acc_lpf + a * (self.estimator.acc_world - self._land_acc_lpf)
+        self._land_thrust_lpf += a * (self.controller.last_thrust_n / self._hover_thrust_n - self._land_thrust_lpf)
+        stationary = float(np.linalg.norm(self._land_acc_lpf)) < LAND_ACCEL_MAX_M_S2
+        slow = abs(self.estimator.velocity_m_s[2]) < LAND_MAX_DESCENT_M_S
+        low = self._land_thrust_lpf < 0.9  # filtered too: in a steady descent it stays near 1 (hover)
+        self._land_timer = self._land_timer + dt if (stationary and slow and low) else 0.0
         if self._land_timer >= LAND_DETECT_S:
             self.motors_n = np.zeros(4)
             self._set_mode(FlightMode.DISARMED, "landed, disarmed")
