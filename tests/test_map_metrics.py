@@ -13,7 +13,11 @@ from skyscout.metrics.maps import (
     ground_truth_grid,
     map_similarity,
 )
-from skyscout.sim.groundtruth import observable_surface_voxels, occupancy_grid, surface_voxels
+from skyscout.sim.groundtruth import (
+    observable_surface_voxels,
+    occupancy_grid,
+    surface_voxels,
+)
 from skyscout.sim.scene import load_scene
 from skyscout.slam.mapping import CellState, OccupancyGrid2D, OccupancyMap3D
 
