@@ -154,7 +154,7 @@ def test_depth_noise_models_give_the_documented_sigmas() -> None:
 # ---------------------------------------------------------------- gyro aiding
 def _gyro_of(T_gt: np.ndarray, t: np.ndarray, rate_hz: float = 200.0) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame rates (M, 3) at ``rate_hz`` whose zero-order hold reproduces the rotations of ``T_gt``."""
-    from skyscout.slam.gyro import so3_log
+    from skyscout.geometry import so3_log
 
     ts = np.arange(t[0] + 1.0 / rate_hz, t[-1] + 1e-9, 1.0 / rate_hz)
     # rotation interpolated between frames (constant rate per frame interval), as the body rotated
@@ -164,7 +164,8 @@ def _gyro_of(T_gt: np.ndarray, t: np.ndarray, rate_hz: float = 200.0) -> tuple[n
 
 
 def test_gyro_integrator_reproduces_a_known_rotation_and_refuses_gaps_and_bad_samples() -> None:
-    from skyscout.slam.gyro import GyroIntegrator, so3_exp, so3_log
+    from skyscout.geometry import so3_exp, so3_log
+    from skyscout.slam.gyro import GyroIntegrator
 
     g = GyroIntegrator(max_gap_s=0.05)
     w = np.array([0.3, -0.2, 1.1])

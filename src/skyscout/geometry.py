@@ -6,6 +6,8 @@ Conventions (DESIGN.md): ``T_a_b`` maps points from frame b to frame a; quaterni
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: camera optical frame (x right, y down, z forward) expressed in the body FLU frame
@@ -161,3 +163,26 @@ class CellLattice:
         col = np.floor((xy[:, 0] - self.origin_xy_m[0]) / self.resolution_m).astype(np.int64)
         row = np.floor((xy[:, 1] - self.origin_xy_m[1]) / self.resolution_m).astype(np.int64)
         return np.stack([row, col], axis=1)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation vector (3,) -> (3, 3)."""
+    th = math.sqrt(float(w @ w))
+    K = _skew(w)
+    if th < 1e-9:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(th) / th * K + (1 - math.cos(th)) / (th * th) * (K @ K)
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """(3, 3) -> rotation vector (3,)."""
+    c = max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))
+    th = math.acos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-6:
+        return 0.5 * v
+    return th / (2 * math.sin(th)) * v

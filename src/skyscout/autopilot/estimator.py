@@ -12,34 +12,10 @@ import math
 
 import numpy as np
 
-from skyscout.geometry import cross3
-
+from skyscout.geometry import cross3, so3_exp, so3_log
 from skyscout.messages import ImuSample, PoseEstimate
 
 GRAVITY_M_S2 = 9.80665
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation vector (3,) -> (3, 3)."""
-    th = math.sqrt(float(w @ w))
-    K = _skew(w)
-    if th < 1e-9:
-        return np.eye(3) + K
-    return np.eye(3) + math.sin(th) / th * K + (1 - math.cos(th)) / (th * th) * (K @ K)
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """(3, 3) -> rotation vector (3,)."""
-    c = max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))
-    th = math.acos(c)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if th < 1e-6:
-        return 0.5 * v
-    return th / (2 * math.sin(th)) * v
 
 
 class NavEstimator:

@@ -12,25 +12,9 @@ import logging
 
 import numpy as np
 
+from skyscout.geometry import so3_exp
+
 log = logging.getLogger(__name__)
-
-
-def so3_exp(rotvec: np.ndarray) -> np.ndarray:
-    """(3,) rotation vector, rad -> (3, 3) rotation matrix (Rodrigues)."""
-    theta = float(np.linalg.norm(rotvec))
-    k = rotvec / theta if theta > 1e-12 else np.zeros(3)
-    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(theta) * Kx + (1.0 - np.cos(theta)) * (Kx @ Kx)
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation matrix -> (3,) rotation vector, rad (angles below pi)."""
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    theta = float(np.arccos(c))
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if theta < 1e-9:
-        return 0.5 * w
-    return theta / (2.0 * np.sin(theta)) * w
 
 
 class GyroIntegrator:

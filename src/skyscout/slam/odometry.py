@@ -29,11 +29,11 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from skyscout.geometry import invert_T, make_T
+from skyscout.geometry import invert_T, make_T, so3_log
 from skyscout.messages import CameraIntrinsics, PoseEstimate, RgbdFrame
 from skyscout.slam.config import OdometryConfig
 from skyscout.slam.features import FeatureExtractor, Features, hamming
-from skyscout.slam.gyro import GyroIntegrator, so3_log
+from skyscout.slam.gyro import GyroIntegrator
 from skyscout.slam.pnp import depth_sigma_m, estimate_pose, rotation_deg, rvec_tvec
 
 log = logging.getLogger(__name__)
