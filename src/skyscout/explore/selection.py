@@ -50,7 +50,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -197,26 +197,11 @@ class FrontierSelector:
 
         if ok(np.array(goal)):
             return goal, True
-        cfg = self.config
-        if cfg.alternative_goals == 0 or not frontier.resolution_m > 0:
-            return None, passed
-        xy = frontier.cells_xy_m()
-        order = np.argsort(np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1]), kind="stable")
-        asked: list[np.ndarray] = []
-        for i in order:
-            p = xy[i]
-            if np.hypot(p[0] - goal[0], p[1] - goal[1]) < cfg.alternative_spacing_m:
-                continue
-            if any(np.hypot(*(p - q)) < cfg.alternative_spacing_m for q in asked):
-                continue
-            if self.attempts_failed((float(p[0]), float(p[1]))) >= cfg.max_attempts:
-                continue  # a fallback cell that failed as often as a goal may: not again
-            asked.append(p)
-            if ok(p.copy()):
+        # a fallback cell that failed as often as a goal may is not offered again
+        for p in self._alternative_cells(frontier, goal, self.config.max_attempts, away_from_goal=True):
+            if ok(p):
                 log.debug("frontier goal (%.2f, %.2f) unreachable: its cell (%.2f, %.2f) is used", *goal, *p)
                 return (float(p[0]), float(p[1])), True
-            if len(asked) >= cfg.alternative_goals:
-                break
         return None, passed
 
     def _fresh_cell(self, frontier: Frontier, goal: tuple[float, float],
@@ -225,24 +210,34 @@ class FrontierSelector:
         """For a retry: the frontier cell nearest ``goal`` with no failed attempt near it (farther than
         ``unreachable_radius_m`` from every failed goal) that passes the checks, or None. A goal that failed
         (e.g. three reactive stops in front of the same obstacle) would likely fail the same way again."""
+        for p in self._alternative_cells(frontier, goal, 1, away_from_goal=False):
+            if (is_reachable is None or is_reachable(p)) and (has_route is None or has_route(p)):
+                return float(p[0]), float(p[1])
+        return None
+
+    def _alternative_cells(self, frontier: Frontier, goal: tuple[float, float], max_failed: int,
+                           away_from_goal: bool) -> Iterator[np.ndarray]:
+        """(2,) cells of ``frontier`` to ask instead of ``goal``, nearest first: ``alternative_spacing_m``
+        apart (and from ``goal`` when ``away_from_goal``), with fewer than ``max_failed`` failed attempts
+        near them; at most ``alternative_goals``, none for hand-made frontiers without cells."""
         cfg = self.config
         if cfg.alternative_goals == 0 or not frontier.resolution_m > 0:
-            return None
+            return
         xy = frontier.cells_xy_m()
         order = np.argsort(np.hypot(xy[:, 0] - goal[0], xy[:, 1] - goal[1]), kind="stable")
         asked: list[np.ndarray] = []
         for i in order:
             p = xy[i]
-            if self.attempts_failed((float(p[0]), float(p[1]))) > 0:
+            if away_from_goal and np.hypot(p[0] - goal[0], p[1] - goal[1]) < cfg.alternative_spacing_m:
                 continue
             if any(np.hypot(*(p - q)) < cfg.alternative_spacing_m for q in asked):
                 continue
+            if self.attempts_failed((float(p[0]), float(p[1]))) >= max_failed:
+                continue
             asked.append(p)
-            if (is_reachable is None or is_reachable(p.copy())) and (has_route is None or has_route(p.copy())):
-                return float(p[0]), float(p[1])
+            yield p.copy()
             if len(asked) >= cfg.alternative_goals:
-                break
-        return None
+                return
 
     def _remember(self, frontier: Frontier) -> None:
         self.chosen_centroids.append(frontier.centroid_xy_m)
