@@ -37,6 +37,20 @@ def _open_cells(grid: OccupancyGrid2D, clearance_m: float) -> np.ndarray:
                                        > clearance_m)
 
 
+def _snap_radius(clearance_m: float, resolution_m: float) -> int:
+    return max(1, int(np.ceil(2 * clearance_m / resolution_m)))
+
+
+def _open_cell_of(grid: OccupancyGrid2D, open_: np.ndarray, xy_m: np.ndarray, radius: int) -> tuple[int, int] | None:
+    """(row, col) of ``xy_m``'s cell, or of the nearest open cell within ``radius`` cells when it is not open;
+    None off the grid or with no open cell near."""
+    h, w = open_.shape
+    rc = tuple(int(v) for v in grid.index_of(np.asarray(xy_m, float)[:2])[0])
+    if not (0 <= rc[0] < h and 0 <= rc[1] < w):
+        return None
+    return rc if open_[rc] else _nearest_open(open_, rc, radius)  # type: ignore[return-value]
+
+
 class RouteCheck:
     """Which goals ``grid_route`` can reach from a start, without planning each route: the open cells
     (as ``grid_route`` sees them) 4-connected to the start's. ``check(goal_xy_m)`` moves the goal to the
@@ -45,22 +59,14 @@ class RouteCheck:
     def __init__(self, grid: OccupancyGrid2D, start_xy_m: np.ndarray, clearance_m: float = 0.35) -> None:
         self.grid = grid
         self._open = _open_cells(grid, clearance_m)
-        self._radius = max(1, int(np.ceil(2 * clearance_m / grid.resolution_m)))
-        h, w = self._open.shape
-        s = tuple(int(v) for v in grid.index_of(np.asarray(start_xy_m, float)[:2])[0])
-        start = None
-        if 0 <= s[0] < h and 0 <= s[1] < w:
-            start = s if self._open[s] else _nearest_open(self._open, s, self._radius)
+        self._radius = _snap_radius(clearance_m, grid.resolution_m)
+        start = _open_cell_of(grid, self._open, start_xy_m, self._radius)
         labels, _ = label(self._open, structure=_CROSS)
-        self._reached = labels == labels[start] if start is not None else np.zeros((h, w), bool)
+        self._reached = labels == labels[start] if start is not None else np.zeros(self._open.shape, bool)
 
     def check(self, goal_xy_m: np.ndarray) -> bool:
-        h, w = self._open.shape
-        g = tuple(int(v) for v in self.grid.index_of(np.asarray(goal_xy_m, float)[:2])[0])
-        if not (0 <= g[0] < h and 0 <= g[1] < w):
-            return False
-        g2 = g if self._open[g] else _nearest_open(self._open, g, self._radius)
-        return g2 is not None and bool(self._reached[g2])
+        g = _open_cell_of(self.grid, self._open, goal_xy_m, self._radius)
+        return g is not None and bool(self._reached[g])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -108,14 +114,9 @@ def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndar
     res = grid.resolution_m
     open_ = _open_cells(grid, clearance_m)
     h, w = data.shape
-    s = tuple(int(v) for v in grid.index_of(np.asarray(start_xy_m, float)[:2])[0])
-    g = tuple(int(v) for v in grid.index_of(np.asarray(goal_xy_m, float)[:2])[0])
-    radius = max(1, int(np.ceil(2 * clearance_m / res)))
-    inside = lambda rc: 0 <= rc[0] < h and 0 <= rc[1] < w  # noqa: E731
-    if not (inside(s) and inside(g)):
-        return None
-    s = s if open_[s] else _nearest_open(open_, s, radius)
-    g = g if open_[g] else _nearest_open(open_, g, radius)
+    radius = _snap_radius(clearance_m, res)
+    s = _open_cell_of(grid, open_, start_xy_m, radius)
+    g = _open_cell_of(grid, open_, goal_xy_m, radius)
     if s is None or g is None:
         return None
     # wavefront from the goal: dist[r, c] = 4-connected steps to the goal through open cells
