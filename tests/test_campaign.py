@@ -223,5 +223,6 @@ def test_the_documented_mission_campaign_spec_expands_to_its_18_runs(tmp_path: P
     spec = load_spec(Path(__file__).resolve().parents[1] / "benchmarks" / "campaigns" / "missions.yaml")
     tasks = expand(spec, tmp_path)
     names = sorted({t.run_id.split("--seed")[0] for t in tasks})
-    assert len(tasks) == 18 and names == ["lshape-full", "room-full", "room-groundtruth", "room-noheight"]
+    assert len(tasks) == 22 and names == ["lshape-full", "room-blackouts", "room-full", "room-groundtruth",
+                                          "room-noheight"]
     assert sum(t.run_id.startswith("room-full") for t in tasks) == 10

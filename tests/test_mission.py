@@ -241,8 +241,9 @@ class _FakeAutopilot:
         return SimpleNamespace(armed=self.armed, yaw_rad=0.0)
 
 
-def _fly_loss(policy: str, lost_s: float) -> tuple[object, _FakeAutopilot]:
-    """100 Hz mission steps: 2 s tracked, ``lost_s`` of odometry loss, 2 s tracked again."""
+def _fly_loss(policy: str, lost_s: float, lost=None, duration_s: float | None = None
+              ) -> tuple[object, _FakeAutopilot]:
+    """100 Hz mission steps: 2 s tracked, ``lost_s`` of odometry loss, 2 s tracked again (or ``lost(t)``)."""
     from types import SimpleNamespace
 
     from skyscout.config import MissionConfig, Settings
@@ -251,10 +252,13 @@ def _fly_loss(policy: str, lost_s: float) -> tuple[object, _FakeAutopilot]:
     cfg = MissionConfig(on_odometry_loss=policy, max_lost_s=1.0)
     ap = _FakeAutopilot()
     mission = Mission(SimpleNamespace(settings=Settings()), ap, cfg, np.array([1.0, 2.0, 1.0]), 0.0)
-    p = np.array([1.5, 2.5, 1.0])
-    for k in range(int(100 * (4.0 + lost_s))):
+    lost = lost or (lambda t: 2.0 <= t < 2.0 + lost_s)
+    for k in range(int(100 * (duration_s or 4.0 + lost_s))):
         t = 0.01 * k
-        mission.step(t, p, 0.3, 2.0 <= t < 2.0 + lost_s)
+        p = np.array([1.5, 2.5, 1.0]) + [0.01 * t, 0.0, 0.0]  # drifting slowly: the hold point is fixed
+        mission.step(t, p, 0.3, lost(t))
+        if k == 0:
+            ap.calls.clear()
     return mission, ap
 
 
@@ -266,7 +270,8 @@ def test_odometry_loss_holds_then_continues_or_lands_as_configured() -> None:
     m, ap = _fly_loss("continue", 2.0)
     assert m.counters.odometry_losses == 1 and m.counters.recovered == 1 and m.counters.landed_on_loss == 0
     assert m.phase == Phase.TAKEOFF and ("land",) not in ap.calls
-    assert ("goto", (1.5, 2.5, 1.0), 0.3) in ap.calls  # held where it was while lost
+    assert ("goto", (1.53, 2.5, 1.0), 0.3) in ap.calls  # held where it was once lost beyond max_lost_s
+    assert ap.calls[-1] == ("goto", (1.0, 2.0, 1.0), 0.0)  # then the take-off's target again
     m, ap = _fly_loss("land", 2.0)
     assert m.counters.odometry_losses == 1 and m.counters.landed_on_loss == 1 and m.phase == Phase.LAND
     assert ap.calls[-1] == ("land",)
@@ -274,6 +279,30 @@ def test_odometry_loss_holds_then_continues_or_lands_as_configured() -> None:
     assert m.counters.landed_on_loss == 1 and m.phase == Phase.LAND
     m, ap = _fly_loss("land", 0.5)
     assert m.counters.odometry_losses == 0 and m.phase == Phase.TAKEOFF and ("land",) not in ap.calls
+
+
+def test_a_burst_of_short_losses_is_one_long_loss() -> None:
+    """Flaky tracking: losses of 0.2 s every second, each far shorter than max_lost_s. The third within
+    flaky_window_s holds the vehicle at a fixed point (or lands it under "land"); the mission goes on after
+    flaky_steady_s of tracking, with the phase's command again."""
+    from skyscout.mission import Phase
+
+    def flaky(t: float) -> bool:
+        return 2.0 <= t < 6.0 and (t - 2.0) % 1.0 < 0.2  # losses start at 2, 3, 4, 5 s
+
+    m, ap = _fly_loss("continue", 0.0, flaky, 9.0)
+    c = m.counters
+    assert c.flaky_holds == 1 and c.odometry_losses == 1 and c.recovered == 1 and c.landed_on_loss == 0
+    holds = [k for k, call in enumerate(ap.calls) if call == ("goto", (1.54, 2.5, 1.0), 0.3)]
+    assert holds, ap.calls  # the third loss (t = 4 s) holds at the position of that moment ...
+    assert all(call[0] == "goto" and call[1] == (1.54, 2.5, 1.0) for call in ap.calls[holds[0]:-1])  # ... only
+    assert ap.calls[-1] == ("goto", (1.0, 2.0, 1.0), 0.0)  # steady again from 5.2 s: the take-off resumes
+    assert m.phase == Phase.TAKEOFF
+    m, ap = _fly_loss("land", 0.0, flaky, 9.0)
+    assert m.counters.flaky_holds == 1 and m.counters.landed_on_loss == 1 and m.phase == Phase.LAND
+    assert ap.calls[-1] == ("land",)
+    m, ap = _fly_loss("continue", 0.0, lambda t: 2.0 <= t < 9.0 and (t - 2.0) % 3.0 < 0.2, 10.0)
+    assert m.counters.odometry_losses == 0  # three losses, but never three within 5 s
 
 
 def test_a_reactive_stop_counts_only_when_the_waypoint_is_within_45_deg_of_the_camera_axis() -> None:

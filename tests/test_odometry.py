@@ -59,7 +59,8 @@ def _with(frame: RgbdFrame, **kw) -> RgbdFrame:
 
 
 @pytest.mark.parametrize("bad", ["black", "elsewhere"])
-def test_lost_frame_yields_no_pose_then_recovers(kitchen: tuple[TumRgbdReader, list[RgbdFrame]], bad: str) -> None:
+def test_lost_frame_yields_no_pose_then_recovers_against_the_kept_map(
+        kitchen: tuple[TumRgbdReader, list[RgbdFrame]], bad: str) -> None:
     reader, frames = kitchen
     odo = RgbdOdometry(OdometryConfig(), reader.intrinsics)
     poses = [odo.update(f).pose for f in frames[:30]]
@@ -73,13 +74,34 @@ def test_lost_frame_yields_no_pose_then_recovers(kitchen: tuple[TumRgbdReader, l
     assert lost.as_pose_estimate() is None
     assert lost.reset_counter == 0
     rec = odo.update(frames[31])
-    assert not rec.lost and rec.pose is not None and rec.reset and rec.reset_counter == 1
-    assert rec.as_pose_estimate().reset_counter == 1
-    # re-initialised at the constant-velocity prediction: the motion 29 -> 31 is close to the true one
+    # tracked against the map kept through the loss: no reset, and the motion 29 -> 31 is the true one
+    assert not rec.lost and rec.pose is not None and not rec.reset and rec.reset_counter == 0
     gt_rel = invert_T(reader.groundtruth(frames[29].t)) @ reader.groundtruth(frames[31].t)
     est_rel = invert_T(poses[29]) @ rec.pose
-    assert np.linalg.norm(est_rel[:3, 3] - gt_rel[:3, 3]) < 0.03
+    assert np.linalg.norm(est_rel[:3, 3] - gt_rel[:3, 3]) < 0.01
     later = [odo.update(f) for f in frames[32:60]]
+    assert all(r.pose is not None and r.reset_counter == 0 for r in later), [r.reason for r in later]
+
+
+@pytest.mark.parametrize("countdown", [0, 4])
+def test_a_longer_loss_re_initialises_at_the_prediction_after_the_countdown(
+        kitchen: tuple[TumRgbdReader, list[RgbdFrame]], countdown: int) -> None:
+    """``reset_after_lost_frames`` black frames are tried against the kept map; the next one starts a new map
+    at the constant-velocity prediction over the whole gap (0: at the frame after the loss)."""
+    reader, frames = kitchen
+    odo = RgbdOdometry(OdometryConfig(reset_after_lost_frames=countdown), reader.intrinsics)
+    poses = [odo.update(f).pose for f in frames[:30]]
+    black = [odo.update(_with(f, rgb=np.zeros_like(f.rgb))) for f in frames[30:31 + countdown]]
+    assert all(r.lost and r.reset_counter == 0 for r in black)
+    assert odo.lost_in_row == countdown + 1
+    k = 31 + countdown
+    rec = odo.update(frames[k])
+    assert not rec.lost and rec.reset and rec.reset_counter == 1 and odo.lost_in_row == 0
+    gt_rel = invert_T(reader.groundtruth(frames[29].t)) @ reader.groundtruth(frames[k].t)
+    est_rel = invert_T(poses[29]) @ rec.pose
+    # closer than half the true motion (+5 mm): a prediction that stood still through the gap would fail
+    assert np.linalg.norm(est_rel[:3, 3] - gt_rel[:3, 3]) < 0.5 * np.linalg.norm(gt_rel[:3, 3]) + 0.005
+    later = [odo.update(f) for f in frames[k + 1:k + 20]]
     assert all(r.pose is not None and r.reset_counter == 1 for r in later), [r.reason for r in later]
 
 
@@ -219,3 +241,44 @@ def test_gyro_prior_follows_true_rates_and_learns_a_bias_with_the_right_sign() -
     m_b, b_est, e_b = out["biased"]
     assert b_est[2] > 0.5 * bias[2] and abs(b_est[2]) < 2 * bias[2]  # learnt, with the right sign
     assert e_b < 0.02 and m_b.rmse_yaw_deg < 0.5  # the images kept the biased gyro from turning the pose
+
+
+@pytest.mark.parametrize("gap", [4, 8])
+def test_through_a_loss_in_a_fast_turn_the_gyro_keeps_the_rotation(gap: int) -> None:
+    """Black frames in a turn that speeds up: the gyro carries the rotation over the gap, so the frame after
+    it is tracked against the kept map (gap = the countdown of 4) or re-initialised with the right rotation
+    (gap 8 > 4). Without the gyro the constant-velocity rotation misses the turn's acceleration."""
+    from skyscout.geometry import so3_log
+
+    K = CameraIntrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+    tex = _textured_wall()
+    n = 20 + gap + 8
+    t = np.arange(n) / 30.0
+    # a turn about the camera's vertical axis (world y, facing the wall) at a rate rising 0 -> 1.2 rad/s:
+    # the velocity before the loss is far from the motion in it
+    T_gt = make_T(euler_to_matrix(np.zeros(n), 0.6 * t**2, np.zeros(n)), np.column_stack([0.5 * t, 0 * t, 0 * t]))
+    ts, w = _gyro_of(T_gt, t)
+    rot_err = {}
+    for aiding in (True, False):
+        odo = RgbdOdometry(OdometryConfig(gyro_aiding=aiding, reset_after_lost_frames=4), K,
+                           initial_T_world_camera=T_gt[0])
+        j = 0
+        res = []
+        for i in range(n):
+            while j < len(ts) and ts[j] <= t[i] + 1e-12:
+                odo.add_gyro(ts[j], w[j])
+                j += 1
+            frame = _render_wall(tex, T_gt[i], K, t[i])
+            if 20 <= i < 20 + gap:
+                frame = _with(frame, rgb=np.zeros_like(frame.rgb))
+            res.append(odo.update(frame))
+        after = res[20 + gap]
+        assert after.pose is not None
+        assert after.reset == (gap > 4)  # within the countdown: the kept map, no reset
+        rot_err[aiding] = np.degrees(np.linalg.norm(so3_log(T_gt[20 + gap, :3, :3].T @ after.pose[:3, :3])))
+        if aiding:
+            assert all(r.pose is not None for r in res[20 + gap:]), [r.reason for r in res[20 + gap:]]
+            assert np.linalg.norm(after.pose[:3, 3] - T_gt[20 + gap, :3, 3]) < 0.03
+    assert rot_err[True] < 0.3, rot_err
+    if gap > 4:  # re-initialised at the prediction: the gyro's rotation against constant velocity's
+        assert rot_err[False] > 5 * max(rot_err[True], 0.1), rot_err

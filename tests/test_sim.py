@@ -95,6 +95,33 @@ def test_depth_at_a_known_wall_equals_its_distance():
         sim.close()
 
 
+
+def test_injected_blackouts_darken_the_colour_image_and_keep_the_depth():
+    """sim.camera.blackouts_per_min: Poisson onsets, each black for blackout_s; depth unchanged; seeded."""
+    scene = parse_scene(WALL_SCENE)
+    cfg = load_settings(None, ["sim.camera.width=320", "sim.camera.height=240", "sim.camera.blackouts_per_min=60",
+                               "sim.camera.blackout_s=0.2"]).sim
+    runs = []
+    for _ in range(2):
+        sim = Simulator(scene, cfg, seed=4, render=True)
+        try:
+            place(sim, 0.0, 0.0, 1.2)
+            frames = [sim.camera.sample(sim.data, k / 30.0) for k in range(30 * 20)]  # 20 s at 30 Hz
+            runs.append(([bool(f.rgb.max() == 0) for f in frames], sim.camera.blackouts))
+            lit = next(f for f, dark in zip(frames, runs[-1][0]) if not dark)
+            dark = next(f for f, d in zip(frames, runs[-1][0]) if d)
+            assert lit.rgb.max() > 0
+            assert np.median(dark.depth_m[110:130, 150:170]) == pytest.approx(3.0 - 0.10, abs=0.01)
+        finally:
+            sim.close()
+    black, n = runs[0]
+    assert runs[1] == runs[0]  # the same seed, the same blackouts
+    assert 8 <= n <= 35  # 20 expected in 20 s (Poisson: 8-35 is beyond +-2.5 sigma)
+    onsets = [k for k in range(1, len(black)) if black[k] and not black[k - 1]] + ([0] if black[0] else [])
+    assert len(onsets) == n
+    assert sum(black) == 6 * n  # each 0.2 s long: 6 frames at 30 Hz
+
+
 def test_accelerometer_reads_plus_g_at_rest(room):
     sim = Simulator(room, Settings().sim, seed=3, render=False)
     imu = [m for _ in range(600) for m in sim.step(np.zeros(4)) if isinstance(m, ImuSample)]

@@ -1,5 +1,5 @@
-# The exploration missions of docs/mission.md ("The current code: an 18-run campaign"):
-#   skyscout campaign benchmarks/campaigns/missions.yaml --workers 2     (about 30 min on 2 cores)
+# The exploration missions of docs/mission.md ("The current code: a 22-run campaign"):
+#   skyscout campaign benchmarks/campaigns/missions.yaml --workers 2     (about 40 min on 2 cores)
 name: missions
 experiments:
   - kind: explore
@@ -31,3 +31,13 @@ experiments:
     seeds: [0, 2]
     max_time_s: 600
     mission_report: false
+  - kind: explore
+    name: room-blackouts
+    scene: room
+    estimator: full
+    seeds: [0, 1, 2, 3]
+    max_time_s: 600
+    mission_report: false
+    overrides:  # injected faults: the colour image black for 0.3 s, 6 times a minute on average
+      sim.camera.blackouts_per_min: 6
+      sim.camera.blackout_s: 0.3

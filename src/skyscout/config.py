@@ -36,6 +36,10 @@ class CameraConfig(_Block):
     baseline_m: float = Field(0.050, gt=0)  # D435 stereo baseline 50 mm
     subpixel: float = Field(0.08, ge=0)  # stereo subpixel RMS: sigma_z = z^2 * subpixel / (f * b)
     enabled: bool = True
+    # fault injection, for the odometry-loss handling: the colour image goes black for blackout_s (lights
+    # out; the IR depth still works) at Poisson onsets, blackouts_per_min on average (0: never)
+    blackouts_per_min: float = Field(0.0, ge=0.0)
+    blackout_s: float = Field(0.3, gt=0.0)
 
 
 class RangefinderConfig(_Block):
@@ -153,6 +157,12 @@ class MissionConfig(_Block):
     # if the odometry recovers (re-initialised, reset counter +1) before max_lost_s
     on_odometry_loss: Literal["land", "continue"] = "continue"
     max_lost_s: float = Field(2.0, gt=0.0)
+    # flaky tracking: this many losses starting within flaky_window_s count as one long loss however short
+    # each was (hold where the vehicle is, or land under "land"); the mission goes on once the odometry has
+    # tracked for flaky_steady_s in a row, the goal it was flying to deferred for a later retry
+    flaky_losses: int = Field(3, ge=2)
+    flaky_window_s: float = Field(5.0, gt=0.0)
+    flaky_steady_s: float = Field(1.5, gt=0.0)
     # a loop-closure correction larger than this is a pose jump: the planner's grid is rebuilt from the
     # corrected nodes (at most every grid_rebuild_interval_s) and the height block restarts its floor plane
     # (the fusion has its own, finer threshold: fusion.reset_on_correction_m)

@@ -44,7 +44,8 @@ class MissionCounters:
     given_up: int = 0  # goals abandoned without reaching them (deferred for a retry, see FrontierSelector)
     goal_timeouts: int = 0
     reactive_stops: int = 0
-    odometry_losses: int = 0  # losses longer than max_lost_s
+    odometry_losses: int = 0  # losses longer than max_lost_s, and bursts of flaky_losses short ones
+    flaky_holds: int = 0  # ... of which bursts of short losses (flaky tracking)
     recovered: int = 0  # ... after which the odometry came back and the mission went on
     landed_on_loss: int = 0
     explore_started_s: float | None = None
@@ -71,6 +72,9 @@ class Mission:
         self._spin_index = 0
         self._lost_since: float | None = None
         self._counted_loss = False
+        self._loss_onsets: list[float] = []  # start times of recent losses (flaky tracking)
+        self._flaky_hold: np.ndarray | None = None  # where the vehicle holds while the tracking is flaky
+        self._tracked_since = 0.0
         self._near_only = 0
         self._route: np.ndarray | None = None  # sub-goals through known free space to the goal
         self._hold_until = -math.inf
@@ -281,21 +285,29 @@ class Mission:
         self._goal = None
 
     def _odometry_lost(self, t: float, lost: bool, position_m: np.ndarray, yaw_rad: float) -> bool:
-        """§4.5: on a long odometry loss land where we are (dissertation) or hold and continue on recovery."""
+        """§4.5: on a long odometry loss land where we are (dissertation) or hold and continue on recovery;
+        a burst of short losses (flaky tracking) is one long loss. True while the mission is held."""
         c = self.config
         if not lost:
-            if self._lost_since is not None and t - self._lost_since > c.max_lost_s:
-                self.counters.recovered += 1
-                self._event(t, "odometry_recovered", lost_s=round(t - self._lost_since, 3))
+            if self._lost_since is not None:
+                if t - self._lost_since > c.max_lost_s:
+                    self.counters.recovered += 1
+                    self._event(t, "odometry_recovered", lost_s=round(t - self._lost_since, 3))
+                    if self._flaky_hold is None:
+                        self._resume(t)
+                self._tracked_since = t
             self._lost_since = None
             self._counted_loss = False
-            return False
+            return self._flaky(t, position_m, yaw_rad)
         if self._lost_since is None:
             self._lost_since = t
-            return False
+            self._loss_onsets = [s for s in self._loss_onsets if t - s <= c.flaky_window_s] + [t]
+            if self._flaky_hold is None and len(self._loss_onsets) >= c.flaky_losses:
+                return self._start_flaky(t, position_m, yaw_rad)
+            return self._flaky_hold is not None
         lost_s = t - self._lost_since
         if lost_s <= c.max_lost_s:
-            return False
+            return self._flaky_hold is not None
         if c.on_odometry_loss == "land" or lost_s > 3 * c.max_lost_s:
             if not self._counted_loss:
                 self.counters.odometry_losses += 1
@@ -310,3 +322,46 @@ class Mission:
             self._event(t, "odometry_lost_hold", lost_s=round(lost_s, 3))
         self.ap.goto(position_m, yaw_rad)  # hold while the odometry re-initialises
         return True
+
+    def _start_flaky(self, t: float, position_m: np.ndarray, yaw_rad: float) -> bool:
+        """flaky_losses losses within flaky_window_s: held (or landed) as one long loss."""
+        c = self.config
+        self.counters.odometry_losses += 1
+        self.counters.flaky_holds += 1
+        self._counted_loss = True  # this loss is the burst's: not counted again if it grows long
+        self._event(t, "odometry_flaky", losses=len(self._loss_onsets), window_s=c.flaky_window_s)
+        log.warning("t=%.1f odometry flaky: %d losses within %.1f s; %s", t, len(self._loss_onsets),
+                    c.flaky_window_s, "landing" if c.on_odometry_loss == "land" else "holding")
+        if c.on_odometry_loss == "land":
+            self.counters.landed_on_loss += 1
+            self.ap.land()
+            self._set(t, Phase.LAND)
+            return True
+        if self.phase == Phase.EXPLORE:
+            self._give_up(t, "odometry flaky")  # the way there lost the tracking: try the others first
+        self._route = None
+        self._flaky_hold = np.array(position_m, dtype=np.float64)
+        self.ap.goto(self._flaky_hold, yaw_rad)
+        return True
+
+    def _flaky(self, t: float, position_m: np.ndarray, yaw_rad: float) -> bool:
+        """While held for flaky tracking: True until the odometry has tracked flaky_steady_s in a row."""
+        if self._flaky_hold is None:
+            return False
+        if t - self._tracked_since < self.config.flaky_steady_s:
+            return True
+        self._flaky_hold = None
+        self._loss_onsets = []
+        self.counters.recovered += 1
+        self._event(t, "odometry_steady", position_m=[round(float(v), 3) for v in position_m])
+        self._resume(t)
+        return False
+
+    def _resume(self, t: float) -> None:
+        """After a hold: the phase's own command again (a take-off or a spin step would wait forever)."""
+        if self.phase == Phase.TAKEOFF:
+            self.ap.goto(self.home, self.home_yaw)
+        elif self.phase == Phase.SPIN:
+            self.ap.goto(self.home, self.home_yaw + self._spin_index * math.pi / 2)
+        else:
+            self._next_replan = t  # explore / return: a fresh route from here

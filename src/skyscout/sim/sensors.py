@@ -113,6 +113,13 @@ class RgbdCamera:
         # a seeded pool of unit normals; each frame reads a random window of it (a fresh 640x480 draw costs
         # ~5 ms, a window ~0.1 ms; windows of different frames overlap with negligible probability)
         self._noise_pool = rng.standard_normal(8 * w * h, dtype=np.float32)
+        self._blackout_until = -np.inf
+        self._next_blackout = self._blackout_onset(0.0)
+        self.blackouts = 0  # injected so far
+
+    def _blackout_onset(self, t: float) -> float:
+        rate_hz = self._cfg.blackouts_per_min / 60.0
+        return t + float(self._rng.exponential(1.0 / rate_hz)) if rate_hz > 0 else np.inf
 
     def render(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """Exact (rgb (H, W, 3) uint8, depth (H, W) float32 m along the optical axis), top row first.
@@ -138,6 +145,12 @@ class RgbdCamera:
         noisy *= np.float32(c.subpixel / (self.intrinsics.fy * c.baseline_m))
         noisy += depth
         noisy[(depth < c.min_depth_m) | (depth > c.max_depth_m)] = 0.0
+        if t >= self._next_blackout:  # injected fault: lights out from now for blackout_s
+            self._blackout_until = t + c.blackout_s - 1e-9  # frames in [t, t + blackout_s)
+            self._next_blackout = self._blackout_onset(self._blackout_until)
+            self.blackouts += 1
+        if t < self._blackout_until:
+            rgb = np.zeros_like(rgb)
         return RgbdFrame(t, rgb, noisy, self.intrinsics)
 
     def close(self) -> None:

@@ -75,6 +75,11 @@ class OdometryConfig(_Block):
     min_inlier_ratio: float = Field(0.15, ge=0.0, le=1.0)
     max_translation_m: float = Field(0.3, gt=0.0)  # per-frame jump from the prediction that is refused
     max_rotation_deg: float = Field(20.0, gt=0.0)
+    # after a lost frame the feature map is kept and up to this many frames in a row are tracked against it
+    # at the prediction (gyro rotation, constant-velocity translation over the elapsed time) before a new
+    # map is started at that prediction (RTAB-Map's Odom/ResetCountdown; 0: re-initialise at the next
+    # frame). A recovery against the kept map is no reset: the pose does not jump and the map stays whole.
+    reset_after_lost_frames: int = Field(4, ge=0)
 
     # --- key frames and the feature map
     keyframe_min_inliers: int = Field(150, ge=4)  # new key frame when inliers fall below ...

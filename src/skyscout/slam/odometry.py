@@ -16,8 +16,10 @@ Dissertation "UAV Navigation in GNSS-denied Environments" §4.1.1, Figure 13 (RT
    (``_add_keyframe``): unmatched features are added, matched ones keep their (refined) positions.
 
 Frames: poses are ``T_world_camera`` (4, 4), camera optical (x right, y down, z forward); the world is the
-first frame's camera unless ``initial_T_world_camera`` is given. A lost frame never yields a pose; the
-frame after a loss re-initialises the map at the latest motion prediction and increments ``reset_counter``.
+first frame's camera unless ``initial_T_world_camera`` is given. A lost frame never yields a pose. The
+feature map is kept through a loss: the next ``reset_after_lost_frames`` frames are tracked against it at the
+prediction from the last tracked frame; only when they all fail is the map re-initialised at the prediction
+(``reset_counter`` += 1).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from skyscout.geometry import invert_T, make_T, so3_log
+from skyscout.geometry import invert_T, make_T, so3_exp, so3_log
 from skyscout.messages import CameraIntrinsics, PoseEstimate, RgbdFrame
 from skyscout.slam.config import OdometryConfig
 from skyscout.slam.features import FeatureExtractor, Features, hamming
@@ -126,8 +128,10 @@ class RgbdOdometry:
         self._next_point_id = 0
         self._next_kf_id = 0
         self._T_last: np.ndarray | None = None  # last tracked pose
-        self._velocity = np.eye(4)  # T_last_prev^-1 T_last, camera frame, per frame
+        self._velocity = np.eye(4)  # T_last_prev^-1 T_last, camera frame, over _velocity_dt_s
+        self._velocity_dt_s: float | None = None
         self._lost = False
+        self.lost_in_row = 0  # frames lost since the last tracked one
         self._initialised = False
         self.frames = 0
         self.last_features: Features | None = None
@@ -150,18 +154,35 @@ class RgbdOdometry:
         """One gyro sample (3,) rad/s rotated into the camera frame (R_camera_body @ gyro), in time order."""
         self.gyro.add(t, omega_camera_rad_s)
 
-    def predict(self) -> np.ndarray:
-        """Constant-velocity prediction of the next T_world_camera (4, 4)."""
+    def predict(self, t: float | None = None) -> np.ndarray:
+        """T_world_camera (4, 4) at ``t`` (default: one frame after the last tracked one)."""
+        return self._prediction(t)[0]
+
+    def _prediction(self, t: float | None) -> tuple[np.ndarray, bool]:
+        """§4.1.1 step 3: the constant velocity over the time since the last tracked frame, the rotation
+        from the gyro when its rates cover that time; (T_world_camera, gyro used)."""
         if self._T_last is None:
-            return self._T0.copy()
-        return self._T_last @ self._velocity
+            return self._T0.copy(), False
+        V = self._velocity
+        if t is not None and self._velocity_dt_s and self._t_last is not None:
+            s = (t - self._t_last) / self._velocity_dt_s  # frames elapsed, fractional (losses, jitter)
+            if abs(s - 1.0) > 1e-6:
+                V = make_T(so3_exp(s * so3_log(V[:3, :3])), s * V[:3, 3])
+        T = self._T_last @ V
+        if t is None or not self.config.gyro_aiding or self._t_last is None or not len(self.gyro):
+            return T, False
+        dR = self.gyro.rotation(self._t_last, t)
+        if dR is None:
+            return T, False
+        T[:3, :3] = self._T_last[:3, :3] @ dR  # the gyro's rotation, constant-velocity translation
+        return T, True
 
     def update(self, frame: RgbdFrame) -> OdometryResult:
         """Track one frame against the feature map. Never raises on bad image content."""
         try:
             return self._update(frame)
-        finally:
-            self.gyro.drop_before(frame.t)  # rates before this frame are no longer needed
+        finally:  # rates before the last tracked frame are no longer needed (a lost frame keeps them)
+            self.gyro.drop_before(frame.t if self._t_last is None else min(frame.t, self._t_last))
 
     def _update(self, frame: RgbdFrame) -> OdometryResult:
         self.frames += 1
@@ -169,11 +190,13 @@ class RgbdOdometry:
         feats = self._extractor.extract(frame, K)
         self.last_features = feats  # the frame's features (camera frame), reused by the SLAM back end
         n = feats.uv.shape[0]
+        if self._lost and self.lost_in_row <= self.config.reset_after_lost_frames:
+            return self._track(frame.t, feats, K)  # after a loss: first try the kept map at the prediction
         if not self._initialised or self._lost:
             if n < self.config.min_inliers:
                 return self._lose(frame.t, n, 0, 0, "too few features to initialise")
             reset = self._initialised  # re-initialisation after a loss
-            T = self.predict()
+            T = self.predict(frame.t if reset else None)
             if reset:
                 self.reset_counter += 1
                 log.info("t=%.3f re-initialised after loss at the prediction (reset %d)", frame.t, self.reset_counter)
@@ -182,8 +205,9 @@ class RgbdOdometry:
             self._add_keyframe(T, feats, np.zeros(0, int), np.zeros(0, int))
             self._T_last = T
             self._t_last = frame.t
-            self._velocity = np.eye(4)
-            self._initialised, self._lost = True, False
+            if not reset:
+                self._velocity, self._velocity_dt_s = np.eye(4), None
+            self._initialised, self._lost, self.lost_in_row = True, False, 0  # a reset keeps the velocity
             return OdometryResult(frame.t, T.copy(), False, 1.0, n, 0, n, self.reset_counter, True, reset,
                                   len(self.map), "initialised")
         return self._track(frame.t, feats, K)
@@ -240,13 +264,7 @@ class RgbdOdometry:
         n = feats.uv.shape[0]
         if n < c.min_inliers:
             return self._lose(t, n, 0, 0, f"{n} features")
-        T_pred = self.predict()
-        dR_gyro = None
-        if c.gyro_aiding and self._t_last is not None and len(self.gyro):
-            dR_gyro = self.gyro.rotation(self._t_last, t)  # §4.1.1 step 3 with the IMU: the rotation since
-        if dR_gyro is not None:
-            T_pred = T_pred.copy()
-            T_pred[:3, :3] = self._T_last[:3, :3] @ dR_gyro  # the gyro's rotation, constant-velocity translation
+        T_pred, gyro_used = self._prediction(t)  # §4.1.1 step 3, with the gyro's rotation when it has rates
         rows, uv_map = self._project(T_pred, K)
         fi, mrows = self._match(feats, rows, uv_map, c.window_px)
         if fi.size < max(c.min_inliers, int(0.5 * c.keyframe_min_inliers)):
@@ -255,9 +273,9 @@ class RgbdOdometry:
                 fi, mrows = fi2, mrows2
         if fi.size < c.min_inliers:
             return self._lose(t, n, fi.size, 0, f"{fi.size} matches")
-        prior = np.radians(c.gyro_prior_sigma_deg) if dR_gyro is not None else 0.0
+        prior = np.radians(c.gyro_prior_sigma_deg) if gyro_used else 0.0
         est = estimate_pose(self.map.xyz_w[mrows], feats.uv[fi], feats.xyz_c[fi, 2], K, c, T_pred,
-                            T_pred[:3, :3] if dR_gyro is not None else None, prior)
+                            T_pred[:3, :3] if gyro_used else None, prior)
         T, inl = est.T_world_camera, est.inliers
         ratio = inl.size / max(fi.size, 1)
         if T is None or inl.size < c.min_inliers or ratio < c.min_inlier_ratio:
@@ -277,19 +295,21 @@ class RgbdOdometry:
             innovation = so3_log(T_pred[:3, :3].T @ est.R_vision_world_camera)
             self.gyro.bias = np.clip(self.gyro.bias - c.gyro_bias_gain * innovation / max(t - self._t_last, 1e-3),
                                      -0.2, 0.2)
-        self._velocity = invert_T(self._T_last) @ T
+        self._velocity, self._velocity_dt_s = invert_T(self._T_last) @ T, t - self._t_last
+        if self._lost:
+            log.info("t=%.3f tracking recovered against the kept map after %d lost frames", t, self.lost_in_row)
         self._T_last = T
         self._t_last = t
+        self._lost, self.lost_in_row = False, 0
         return OdometryResult(t, T.copy(), False, float(ratio), int(inl.size), int(fi.size), n, self.reset_counter,
                               keyframe, False, len(self.map))
 
     def _lose(self, t: float, n: int, matches: int, inliers: int, reason: str) -> OdometryResult:
-        """Lost: no pose. The motion prediction advances one frame so the re-initialisation uses it."""
+        """Lost: no pose. The last tracked pose stays; the prediction runs on from it by the elapsed time."""
         if not self._lost:
             log.warning("t=%.3f tracking lost: %s", t, reason)
-        if self._T_last is not None:
-            self._T_last = self._T_last @ self._velocity
         self._lost = True
+        self.lost_in_row += 1
         return OdometryResult(t, None, True, 0.0, inliers, matches, n, self.reset_counter, False, False,
                               len(self.map), reason)
 
