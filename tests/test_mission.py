@@ -325,3 +325,43 @@ def test_a_reactive_stop_counts_only_when_the_waypoint_is_within_45_deg_of_the_c
         assert mission._heading_towards_view(p, math.radians(yaw_deg)) is ahead, (bearing_deg, yaw_deg)
     stack.last_vff = SimpleNamespace(waypoint_m=p + np.array([0.01, 0.0, 0.0]))  # holding: 1 cm is no motion
     assert not mission._heading_towards_view(p, 0.0)
+
+
+def test_after_a_stop_the_vehicle_turns_to_face_its_new_route_before_moving() -> None:
+    """Held after a stop with the camera on the obstacle, the next route goes off to the side: the vehicle
+    turns in place at the hold point until it faces the route (within turn_first_deg), then the VFF moves it;
+    a turn never lasts beyond turn_max_s."""
+    from types import SimpleNamespace
+
+    from skyscout.config import MissionConfig, Settings
+    from skyscout.mission import Mission
+
+    planned = []
+
+    def plan(p, goal):
+        planned.append(goal)
+        return SimpleNamespace(waypoint_m=p + np.array([0.5, 0.0, 0.0]), yaw_rad=0.0,
+                               status=SimpleNamespace(value="moving"))
+
+    stack = SimpleNamespace(settings=Settings(), last_vff=None, plan=plan)
+    ap = _FakeAutopilot()
+    yaw = {"now": math.radians(-90.0)}  # facing the obstacle to the south; the route goes east
+    ap.state = lambda: SimpleNamespace(armed=True, yaw_rad=yaw["now"])
+    cfg = MissionConfig()
+    mission = Mission(stack, ap, cfg, np.array([0.0, 0.0, 1.0]), 0.0)  # type: ignore[arg-type]
+    p = np.array([1.0, 1.0, 1.0])
+    mission._goal = np.array([4.0, 1.0, 1.0])
+    mission._turn_at, mission._turn_until = p.copy(), 10.0 + cfg.turn_max_s  # as the end of a hold sets
+    for k, deg in enumerate([-90.0, -45.0, -25.0, -15.0]):
+        yaw["now"] = math.radians(deg)
+        mission._drive(10.0 + 0.1 * k, p + [0.01 * k, 0.0, 0.0])  # drifting a little while it turns
+    turns = [c for c in ap.calls if c[0] == "goto"]
+    assert turns[:3] == [("goto", (1.0, 1.0, 1.0), 0.0)] * 3  # at the hold point, yaw towards the goal (east)
+    assert len(planned) == 1 and turns[3] == ("goto", (1.53, 1.0, 1.0), 0.0)  # within 20 deg: the VFF drives
+    assert mission._turn_at is None
+    ap.calls.clear()
+    yaw["now"] = math.radians(180.0)  # a turn the autopilot never completes ends after turn_max_s
+    mission._turn_at, mission._turn_until = p.copy(), 20.0 + cfg.turn_max_s
+    mission._drive(20.0, p)
+    mission._drive(20.0 + cfg.turn_max_s, p)
+    assert [c[1] for c in ap.calls] == [(1.0, 1.0, 1.0), (1.5, 1.0, 1.0)]

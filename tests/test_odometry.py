@@ -76,6 +76,7 @@ def test_lost_frame_yields_no_pose_then_recovers_against_the_kept_map(
     rec = odo.update(frames[31])
     # tracked against the map kept through the loss: no reset, and the motion 29 -> 31 is the true one
     assert not rec.lost and rec.pose is not None and not rec.reset and rec.reset_counter == 0
+    assert odo.lost_frames == 1 and odo.recoveries == 1
     gt_rel = invert_T(reader.groundtruth(frames[29].t)) @ reader.groundtruth(frames[31].t)
     est_rel = invert_T(poses[29]) @ rec.pose
     assert np.linalg.norm(est_rel[:3, 3] - gt_rel[:3, 3]) < 0.01
@@ -97,6 +98,7 @@ def test_a_longer_loss_re_initialises_at_the_prediction_after_the_countdown(
     k = 31 + countdown
     rec = odo.update(frames[k])
     assert not rec.lost and rec.reset and rec.reset_counter == 1 and odo.lost_in_row == 0
+    assert odo.lost_frames == countdown + 1 and odo.recoveries == 0
     gt_rel = invert_T(reader.groundtruth(frames[29].t)) @ reader.groundtruth(frames[k].t)
     est_rel = invert_T(poses[29]) @ rec.pose
     # closer than half the true motion (+5 mm): a prediction that stood still through the gap would fail

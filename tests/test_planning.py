@@ -114,6 +114,17 @@ def test_reaches_goal_in_free_space_in_straight_steps():
     assert math.isclose(out.yaw_rad, 0.0, abs_tol=1e-12)
 
 
+def test_the_step_is_longer_in_open_space_and_step_m_near_obstacles():
+    cfg = VffConfig(step_m=0.5, open_step_m=0.8)
+    planner = VffPlanner(cfg, ObstacleIndex(WALL))  # the wall's face at x = 2.5
+    far = planner.step(np.array([0.0, 0.0, 1.0]), np.array([5.0, 0.0, 1.0]))
+    assert far.nearest_m == math.inf and far.step_m == pytest.approx(0.8)
+    near = planner.step(np.array([1.8, 0.0, 1.0]), np.array([5.0, 0.0, 1.0]))  # 0.7 m from the wall
+    assert near.nearest_m < cfg.influence_radius_m and near.step_m <= 0.5 + 1e-9
+    short = planner.step(np.array([0.0, 3.0, 1.0]), np.array([0.3, 3.0, 1.0]))  # never beyond the goal
+    assert short.step_m == pytest.approx(0.3)
+
+
 def test_slow_steady_flight_is_not_a_stall_but_a_trap_still_is():
     # the vehicle covers 10 % of each step per call (a lagging position loop, as in the mission): the
     # progress over the window is measured against the path actually flown, so this is no stall
@@ -133,7 +144,8 @@ def test_gets_around_obstacles_without_collision(name, obstacles):
     clearance = ObstacleIndex(obstacles).nearest_m(path)
     assert clearance.min() > cfg.vehicle_radius_m, name
     steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    assert steps.max() <= cfg.step_m + 1e-9
+    assert steps.max() <= cfg.open_step_m + 1e-9
+    assert steps[clearance[:-1] < cfg.influence_radius_m].max() <= cfg.step_m + 1e-9  # near it: step_m
     assert len(path) < 150
 
 

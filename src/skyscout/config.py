@@ -153,6 +153,10 @@ class MissionConfig(_Block):
     route_clearance_m: float = Field(0.55, gt=0.0)  # preferred clearance of routes (> the stop corridor)
     stop_hold_s: float = Field(1.0, ge=0.0)  # after a reactive stop: hold this long, then a new route
     stops_per_goal: int = Field(3, ge=1)  # reactive stops on the way to one goal before it is given up
+    # after a stop's hold: turn in place to face the new route first when it lies more than this off the
+    # camera axis, so the camera (and the stop's corridor) looks where the vehicle goes; at most turn_max_s
+    turn_first_deg: float = Field(20.0, gt=0.0, le=180.0)
+    turn_max_s: float = Field(5.0, gt=0.0)
     # odometry lost longer than this: "land" at the last known position (the dissertation), or "continue"
     # if the odometry recovers (re-initialised, reset counter +1) before max_lost_s
     on_odometry_loss: Literal["land", "continue"] = "continue"

@@ -80,6 +80,8 @@ class Mission:
         self._hold_until = -math.inf
         self._stops_this_goal = 0
         self._after_stop = False  # a reactive stop's hold is running or just ended
+        self._turn_at: np.ndarray | None = None  # after a stop: turning in place here before moving on
+        self._turn_until = 0.0
         self._sub = 0
         self.routes_failed = 0
 
@@ -152,7 +154,8 @@ class Mission:
         if self._after_stop:  # the hold is over: plan first, the new target's first step decides
             self._after_stop = False
             stop.new_target()
-        elif stop.latched and not self._heading_towards_view(position_m, yaw_rad):
+            self._turn_at, self._turn_until = np.array(position_m, dtype=np.float64), t + c.turn_max_s
+        elif stop.latched and (self._turn_at is not None or not self._heading_towards_view(position_m, yaw_rad)):
             stop.new_target()  # the obstacle is ahead of the camera but the vehicle is not moving towards it
         if stop.latched:  # §4.5 reactive stop: hold, then a new target (a fresh route from here)
             self.counters.reactive_stops += 1
@@ -267,6 +270,8 @@ class Mission:
     def _drive(self, t: float, position_m: np.ndarray) -> None:
         """One VFF step towards the route's next sub-goal; the waypoint goes to the autopilot (§4.5)."""
         self._next_plan = t + 1.0 / self.config.planner_rate_hz
+        if self._turn_at is not None and self._turn_first(t, position_m):
+            return
         step = self.stack.plan(position_m, self._target(position_m))
         wp = step.waypoint_m.copy()
         wp[2] = self.config.takeoff_altitude_m
@@ -274,6 +279,20 @@ class Mission:
         self.counters.waypoints.append((t, *wp, step.yaw_rad, step.status.value))
         if step.status.value == "stuck" and self.phase == Phase.EXPLORE:
             self._give_up(t, "vff stuck")
+
+    def _turn_first(self, t: float, position_m: np.ndarray) -> bool:
+        """After a stop: turn in place towards the route's next sub-goal while it lies more than turn_first_deg
+        off the vehicle's yaw (held there, it would see the obstacle that stopped it in its corridor again and
+        again while moving off sideways). True while turning."""
+        d = self._target(position_m)[:2] - position_m[:2]
+        yaw = math.atan2(d[1], d[0])
+        err = (yaw - self.ap.state().yaw_rad + math.pi) % (2 * math.pi) - math.pi
+        if t >= self._turn_until or float(np.hypot(d[0], d[1])) < 1e-3 or abs(err) <= math.radians(
+                self.config.turn_first_deg):
+            self._turn_at = None
+            return False
+        self.ap.goto(self._turn_at, yaw)
+        return True
 
     def _give_up(self, t: float, why: str) -> None:
         """Abandon the current goal: not a visit, so the selector defers it for a later retry."""

@@ -44,6 +44,9 @@ class VffConfig(_Block):
     # waypoint distance from the current position: at 10 Hz the autopilot's position loop (gain 1) flies
     # ~0.5 m/s towards it, the cruise speed of the mission (docs/mission.md)
     step_m: float = Field(0.5, gt=0.0, le=5.0)
+    # ... and in open space, where no mapped voxel lies within influence_radius_m (no repulsion): a longer
+    # step, so the vehicle cruises faster there and slows to step_m near obstacles (= step_m: one speed)
+    open_step_m: float = Field(0.75, gt=0.0, le=5.0)
     min_step_m: float = Field(0.02, gt=0.0)  # the hard limit halves the step down to this, then holds
     goal_tolerance_m: float = Field(0.1, gt=0.0)  # |g - p| below this: goal reached
     yaw: Literal["motion", "goal"] = "motion"  # yaw along the step or towards the goal

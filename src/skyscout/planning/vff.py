@@ -217,7 +217,8 @@ class VffPlanner:
 
         stalled = False
         if not self._escaping:
-            waypoint, step = self._advance(p, forces.resultant, min(cfg.step_m, dist))
+            nominal = cfg.step_m if forces.n_obstacles else cfg.open_step_m  # faster where nothing repels
+            waypoint, step = self._advance(p, forces.resultant, min(nominal, dist))
             self._history.append((dist, p))
             stalled = self._stalled(forces, step)
             if stalled and cfg.escape == "wall_follow" and forces.n_obstacles > 0:

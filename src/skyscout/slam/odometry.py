@@ -132,6 +132,8 @@ class RgbdOdometry:
         self._velocity_dt_s: float | None = None
         self._lost = False
         self.lost_in_row = 0  # frames lost since the last tracked one
+        self.lost_frames = 0  # all lost frames
+        self.recoveries = 0  # losses ended against the kept map (no reset)
         self._initialised = False
         self.frames = 0
         self.last_features: Features | None = None
@@ -297,6 +299,7 @@ class RgbdOdometry:
                                      -0.2, 0.2)
         self._velocity, self._velocity_dt_s = invert_T(self._T_last) @ T, t - self._t_last
         if self._lost:
+            self.recoveries += 1
             log.info("t=%.3f tracking recovered against the kept map after %d lost frames", t, self.lost_in_row)
         self._T_last = T
         self._t_last = t
@@ -310,6 +313,7 @@ class RgbdOdometry:
             log.warning("t=%.3f tracking lost: %s", t, reason)
         self._lost = True
         self.lost_in_row += 1
+        self.lost_frames += 1
         return OdometryResult(t, None, True, 0.0, inliers, matches, n, self.reset_counter, False, False,
                               len(self.map), reason)
 
