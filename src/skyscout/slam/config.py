@@ -79,7 +79,8 @@ class OdometryConfig(_Block):
     # at the prediction (gyro rotation, constant-velocity translation over the elapsed time) before a new
     # map is started at that prediction (RTAB-Map's Odom/ResetCountdown; 0: re-initialise at the next
     # frame). A recovery against the kept map is no reset: the pose does not jump and the map stays whole.
-    reset_after_lost_frames: int = Field(4, ge=0)
+    # 8 (0.53 s at the mission's 15 Hz): with 0.3 s blackouts (5 frames) 4 reset every time (docs/mission.md)
+    reset_after_lost_frames: int = Field(8, ge=0)
 
     # --- key frames and the feature map
     keyframe_min_inliers: int = Field(150, ge=4)  # new key frame when inliers fall below ...
