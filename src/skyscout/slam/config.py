@@ -67,7 +67,9 @@ class OdometryConfig(_Block):
     # frame) estimates the gyro bias from the difference between what the images alone say and the gyro.
     gyro_aiding: bool = True
     gyro_prior_sigma_deg: float = Field(0.0025, gt=0.0)
-    gyro_bias_gain: float = Field(0.002, ge=0.0, le=1.0)
+    # 0.0002: at 0.002 the estimate wandered 1-1.7 mrad/s on the images' noise (a simulated gyro with no bias),
+    # a 0.1 deg/s yaw drift; L-shape seeds 1 / 3: y RMSE 9.5 / 6.6 -> 2.9 / 1.8 cm (docs/mission.md)
+    gyro_bias_gain: float = Field(0.0002, ge=0.0, le=1.0)
     gyro_max_gap_s: float = Field(0.05, gt=0.0)  # rates older or sparser than this: no gyro for the frame
 
     # --- quality / loss (Vis/MinInliers); a lost frame yields no pose
