@@ -19,6 +19,7 @@ import numpy as np
 from skyscout.autopilot.base import Autopilot
 from skyscout.config import MissionConfig
 from skyscout.explore.selection import FrontierSelector, Outcome
+from skyscout.geometry import wrap_angle
 from skyscout.planning.route import RouteCheck, grid_route
 from skyscout.stack import NavStack
 
@@ -132,8 +133,7 @@ class Mission:
 
     def _yaw_reached(self, tolerance_rad: float = math.radians(8.0)) -> bool:
         target = self.home_yaw + self._spin_index * math.pi / 2
-        err = (self.ap.state().yaw_rad - target + math.pi) % (2 * math.pi) - math.pi
-        return abs(err) < tolerance_rad
+        return abs(float(wrap_angle(self.ap.state().yaw_rad - target))) < tolerance_rad
 
     # ------------------------------------------------------------------ phases
     def _set(self, t: float, phase: Phase) -> None:
@@ -286,7 +286,7 @@ class Mission:
         again while moving off sideways). True while turning."""
         d = self._target(position_m)[:2] - position_m[:2]
         yaw = math.atan2(d[1], d[0])
-        err = (yaw - self.ap.state().yaw_rad + math.pi) % (2 * math.pi) - math.pi
+        err = float(wrap_angle(yaw - self.ap.state().yaw_rad))
         if t >= self._turn_until or float(np.hypot(d[0], d[1])) < 1e-3 or abs(err) <= math.radians(
                 self.config.turn_first_deg):
             self._turn_at = None
@@ -317,7 +317,7 @@ class Mission:
                 self._tracked_since = t
             self._lost_since = None
             self._counted_loss = False
-            return self._flaky(t, position_m, yaw_rad)
+            return self._flaky(t, position_m)
         if self._lost_since is None:
             self._lost_since = t
             self._loss_onsets = [s for s in self._loss_onsets if t - s <= c.flaky_window_s] + [t]
@@ -363,7 +363,7 @@ class Mission:
         self.ap.goto(self._flaky_hold, yaw_rad)
         return True
 
-    def _flaky(self, t: float, position_m: np.ndarray, yaw_rad: float) -> bool:
+    def _flaky(self, t: float, position_m: np.ndarray) -> bool:
         """While held for flaky tracking: True until the odometry has tracked flaky_steady_s in a row."""
         if self._flaky_hold is None:
             return False
