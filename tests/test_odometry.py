@@ -84,6 +84,17 @@ def test_lost_frame_yields_no_pose_then_recovers_against_the_kept_map(
     assert all(r.pose is not None and r.reset_counter == 0 for r in later), [r.reason for r in later]
 
 
+def test_a_featureless_first_frame_does_not_delay_the_initialisation(
+        kitchen: tuple[TumRgbdReader, list[RgbdFrame]]) -> None:
+    """The countdown is for a map that exists: before the first map, the next frame with features starts it."""
+    reader, frames = kitchen
+    odo = RgbdOdometry(OdometryConfig(), reader.intrinsics)
+    first = odo.update(_with(frames[0], rgb=np.zeros_like(frames[0].rgb)))
+    assert first.lost and first.pose is None
+    second = odo.update(frames[1])
+    assert not second.lost and second.reason == "initialised" and not second.reset and second.reset_counter == 0
+
+
 @pytest.mark.parametrize("countdown", [0, 4])
 def test_a_longer_loss_re_initialises_at_the_prediction_after_the_countdown(
         kitchen: tuple[TumRgbdReader, list[RgbdFrame]], countdown: int) -> None:

@@ -192,7 +192,7 @@ class RgbdOdometry:
         feats = self._extractor.extract(frame, K)
         self.last_features = feats  # the frame's features (camera frame), reused by the SLAM back end
         n = feats.uv.shape[0]
-        if self._lost and self.lost_in_row <= self.config.reset_after_lost_frames:
+        if self._initialised and self._lost and self.lost_in_row <= self.config.reset_after_lost_frames:
             return self._track(frame.t, feats, K)  # after a loss: first try the kept map at the prediction
         if not self._initialised or self._lost:
             if n < self.config.min_inliers:
