@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -18,6 +20,8 @@ K = CameraIntrinsics(320, 240, 277.0, 277.0, 160.0, 120.0)
 T_WA = make_T(euler_to_matrix(0.02, -0.05, 0.3), np.array([1.0, 2.0, 1.2]))
 T_AB = make_T(euler_to_matrix(0.05, 0.15, -0.08), np.array([0.25, -0.05, 0.15]))  # B seen from A
 T_WB = T_WA @ T_AB
+# the rules V1 / V2 on one loop at a time: without the confirmation of rule V3 (tested on its own below)
+IMMEDIATE = {"confirm_within_nodes": 0}
 
 
 def _project(T_world_camera: np.ndarray, P_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +70,7 @@ def _memory_with(fa: Features, query: Features, T_query: np.ndarray) -> tuple[Me
         T[:3, 3] = (1 - s) * T_WA[:3, 3] + s * T_query[:3, 3]
         mem.add(1.0 + i, T, _filler(rng))
     q = mem.add(3.0, T_query, query)
-    return mem, LoopClosureDetector(mem, LoopClosureConfig(), OdometryConfig()), q.id
+    return mem, LoopClosureDetector(mem, LoopClosureConfig(**IMMEDIATE), OdometryConfig()), q.id
 
 
 def test_true_loop_recovers_the_relative_pose(scene: tuple[Features, Features]) -> None:
@@ -119,7 +123,7 @@ def test_pose_jump_against_odometry_prior_is_rejected(scene: tuple[Features, Fea
     mem, lc, qid = _memory_with(fa, fb, far)
     res = lc.detect(qid, K)
     assert not res.accepted and "pose jump" in res.verifications[1].reason
-    lc_off = LoopClosureDetector(mem, LoopClosureConfig(check_prior=False), OdometryConfig())
+    lc_off = LoopClosureDetector(mem, LoopClosureConfig(check_prior=False, **IMMEDIATE), OdometryConfig())
     assert lc_off.detect(qid, K).accepted
 
 
@@ -135,7 +139,7 @@ def test_jump_bound_counts_drift_since_the_last_loop_not_since_take_off(scene: t
         T = T_WA.copy()
         T[:3, 3] += [5.0 if i % 2 == 0 else 0.0, 0.0, 0.0]
         mem.add(1.0 + i, T, _filler(rng))
-    lc = LoopClosureDetector(mem, LoopClosureConfig(), OdometryConfig())
+    lc = LoopClosureDetector(mem, LoopClosureConfig(**IMMEDIATE), OdometryConfig())
     q1 = mem.add(10.0, T_WB, fb)
     assert lc.detect(q1.id, K).accepted  # a true loop: the map is corrected here
     for i in range(2):
@@ -146,8 +150,66 @@ def test_jump_bound_counts_drift_since_the_last_loop_not_since_take_off(scene: t
     assert q2.path_m - mem.node(1).path_m > 40.0
     res = lc.detect(q2.id, K)
     assert not res.accepted and "pose jump" in res.verifications[1].reason
-    fresh = LoopClosureDetector(mem, LoopClosureConfig(), OdometryConfig())  # no loop yet: whole path counts
+    fresh = LoopClosureDetector(mem, LoopClosureConfig(**IMMEDIATE), OdometryConfig())  # no loop yet: whole path counts
     assert fresh.detect(q2.id, K).accepted
+
+
+def _revisits(fa: Features, fb: Features, query_poses: list[np.ndarray | None],
+              config: LoopClosureConfig | None = None) -> tuple[Memory, LoopClosureDetector, list]:
+    """Node 1 = A, two fillers, then one node per entry: B's view at that (odometry) pose, or a filler for
+    None; ``detect`` on each. Returns the memory, the detector (default config: rule V3 on) and the results."""
+    rng = np.random.default_rng(5)
+    mem = Memory(MemoryConfig(stm_size=2))
+    mem.add(0.0, T_WA, fa)
+    for i in range(2):
+        mem.add(1.0 + i, T_WA @ make_T(np.eye(3), np.array([0.3 * (i + 1), 0.0, 0.0])), _filler(rng))
+    lc = LoopClosureDetector(mem, config or LoopClosureConfig(), OdometryConfig())
+    results = []
+    for i, T in enumerate(query_poses):
+        n = mem.add(3.0 + i, T_WB if T is None else T, _filler(rng) if T is None else fb)
+        results.append(lc.detect(n.id, K))
+    return mem, lc, results
+
+
+def test_a_loop_is_accepted_once_the_next_node_confirms_it(scene: tuple[Features, Features]) -> None:
+    """Rule V3: the first verified loop waits; the next node (hovering: the same view, the same odometry
+    pose) implies the same correction, and both links are added, each true to the known geometry."""
+    fa, fb = scene
+    drift = make_T(euler_to_matrix(0.0, 0.0, 0.01), np.array([0.05, -0.03, 0.0]))
+    mem, lc, (r1, r2) = _revisits(fa, fb, [T_WB @ drift, T_WB @ drift])
+    assert not r1.accepted and r1.pending_id == 1 and r1.verifications[1].ok and not r1.links
+    assert r2.accepted and r2.confirmed is not None and r2.confirmed.to_id == r1.query_id
+    assert [(lk.from_id, lk.to_id) for lk in r2.links] == [(1, r1.query_id), (1, r2.query_id)]
+    assert len(mem.links("loop")) == 2 and lc.pending is None and lc.unconfirmed == 0
+    for lk in r2.links:
+        E = invert_T(T_AB) @ lk.T_from_to
+        assert np.linalg.norm(E[:3, 3]) < 1e-3 and rotation_deg(E[:3, :3]) < 0.1
+    assert mem.node(1).weight == 2  # revisited twice
+
+
+def test_a_loop_the_next_node_contradicts_is_not_accepted(scene: tuple[Features, Features]) -> None:
+    """Rule V3: the odometry says the second node turned 1.5 deg, yet its image is the first one's, so the
+    two loops imply corrections 1.5 deg apart (> confirm_max_deg): neither is accepted; the newer one waits."""
+    fa, fb = scene
+    turned = T_WB @ make_T(euler_to_matrix(0.0, math.radians(1.5), 0.0), np.zeros(3))
+    mem, lc, (r1, r2) = _revisits(fa, fb, [T_WB, turned])
+    assert r1.pending_id == 1 and not r2.accepted and not mem.links("loop")
+    assert "disagrees with the pending loop" in r2.verifications[1].reason
+    assert r2.pending_id == 1 and lc.pending is not None and lc.pending.link.to_id == r2.query_id
+    assert lc.unconfirmed == 1
+
+
+def test_a_pending_loop_expires_after_the_window(scene: tuple[Features, Features]) -> None:
+    """Rule V3: no loop in the next ``confirm_within_nodes`` (3) nodes: the pending loop expires, and a later
+    revisit waits afresh instead of confirming it; with a window of 4 the same revisit confirms it."""
+    fa, fb = scene
+    poses = [T_WB, None, None, None, T_WB]
+    mem, lc, res = _revisits(fa, fb, poses)
+    assert res[0].pending_id == 1 and not any(r.accepted for r in res) and not mem.links("loop")
+    assert lc.unconfirmed == 1 and lc.pending.link.to_id == res[4].query_id
+    assert res[4].pending_id in (1, res[0].query_id)  # A, or the first query (now in WM: the same view)
+    mem4, lc4, res4 = _revisits(fa, fb, poses, LoopClosureConfig(confirm_within_nodes=4))
+    assert res4[4].accepted and len(mem4.links("loop")) == 2 and lc4.unconfirmed == 0
 
 
 def test_retrieval_of_ltm_neighbours(scene: tuple[Features, Features]) -> None:
@@ -164,7 +226,7 @@ def test_retrieval_of_ltm_neighbours(scene: tuple[Features, Features]) -> None:
     mem.end_update()
     assert 2 in mem.wm_ids and {1, 3} <= set(mem.ltm_ids)
     q = mem.add(9.0, T_WB, fb)
-    res = LoopClosureDetector(mem, LoopClosureConfig(), OdometryConfig()).detect(q.id, K)
+    res = LoopClosureDetector(mem, LoopClosureConfig(**IMMEDIATE), OdometryConfig()).detect(q.id, K)
     assert res.accepted and res.candidate_id == 2
     assert sorted(res.retrieved) == [1, 3] and {1, 3} <= set(mem.wm_ids)
 
@@ -207,7 +269,7 @@ def test_rendered_room_loop_and_look_alikes() -> None:
         sim.close()
     mem = Memory(MemoryConfig(stm_size=1))
     ids = {name: mem.add(float(i), T, f, link_previous=False).id for i, (name, (f, T)) in enumerate(views.items())}
-    lc = LoopClosureDetector(mem, LoopClosureConfig(check_prior=False), OdometryConfig())
+    lc = LoopClosureDetector(mem, LoopClosureConfig(check_prior=False, **IMMEDIATE), OdometryConfig())
     res = lc.detect(ids["B"], Kr)
     assert res.accepted and res.candidate_id == ids["A"], res
     E = invert_T(invert_T(views["A"][1]) @ views["B"][1]) @ res.link.T_from_to

@@ -35,7 +35,8 @@ log = logging.getLogger(__name__)
 
 # verification reasons (loop_closure.verify / check_prior) -> the counter they go to
 _REJECTION_KINDS = {"pose jump": "pose jump (map prior)", "consistent inliers": "too few consistent inliers",
-                    "PnP failed": "PnP failed", "matches <": "too few matches"}
+                    "PnP failed": "PnP failed", "matches <": "too few matches",
+                    "disagrees with the pending": "unconfirmed (disagrees with the pending loop)"}
 
 
 @dataclass(frozen=True)
@@ -61,8 +62,9 @@ class SlamStats:
     frames: int = 0
     nodes: int = 0
     hypotheses_verified: int = 0
-    loops_accepted: int = 0
+    loops_accepted: int = 0  # loop links added (a confirmation adds the pending link too, rule V3)
     loops_rejected: int = 0
+    loops_pending: int = 0  # loops left waiting for confirmation (rule V3)
     optimisations: int = 0
     optimisation_ms: list[float] = field(default_factory=list)
     map_update_ms: list[float] = field(default_factory=list)  # per node: cloud (+ OctoMap insertion if per_node)
@@ -169,7 +171,8 @@ class SlamBackend:
                 s.loops_rejected += 1
                 key = _REJECTION_KINDS.get(next((k for k in _REJECTION_KINDS if k in v.reason), ""), "other")
                 s.rejections[key] = s.rejections.get(key, 0) + 1
-        s.loops_accepted += int(loop.accepted)
+        s.loops_accepted += len(loop.links)
+        s.loops_pending += int(loop.pending_id is not None)
 
     def node_clouds(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """(T_map_camera, (N, 3) camera cloud) of every node, including those in long-term memory."""

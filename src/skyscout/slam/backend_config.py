@@ -70,6 +70,15 @@ class LoopClosureConfig(_Block):
     drift_ratio: float = Field(0.01, ge=0.0)
     max_jump_deg: float = Field(2.0, gt=0.0)  # allowed rotation jump = max_jump_deg + drift_deg_per_m * path
     drift_deg_per_m: float = Field(0.02, ge=0.0)
+    # --- rule V3 (confirmation, after ORB-SLAM's consecutive-keyframe check): a loop that passed V1 and V2
+    # waits until a loop of one of the next ``confirm_within_nodes`` nodes implies the same correction (the
+    # two implied poses agree, after the odometry between the two queries, within confirm_max_m /
+    # confirm_max_deg); then both links are added. 0 = accept at once. L-shape seed 1 (docs/mission.md): 3 of
+    # 58 accepted loops were the right place with a poor PnP pose (1.4-1.6 deg / 4 cm off), each alone,
+    # while the true ones came in runs of consecutive nodes agreeing to <= 0.3 deg
+    confirm_within_nodes: int = Field(3, ge=0)
+    confirm_max_m: float = Field(0.03, gt=0.0)
+    confirm_max_deg: float = Field(0.5, gt=0.0)
     # --- loop-link information (GTSAM tangent order: rotation rad, then translation m)
     sigma_rot_rad: float = Field(0.01, gt=0.0)
     sigma_trans_m: float = Field(0.02, gt=0.0)

@@ -21,8 +21,14 @@ For a new node (already added to the ``Memory``, so it is in STM):
      long flight does not widen the bound to metres and let a far look-alike through).
    Repeating textures (perceptual aliasing) pass step 1 but fail V1 (the matched points are not related by
    one rigid transform) or V2 (a rigid but far-away look-alike).
-4. the first verified hypothesis becomes a loop link candidate -> query with ``T_from_to`` =
-   T_candidate_query, and the candidate's weight grows (revisit).
+   - rule V3 (confirmation, ``confirm_within_nodes`` > 0; after ORB-SLAM's requirement of consecutive
+     consistent keyframes): the first loop that passes V1 and V2 waits ("pending"); it is accepted only when a
+     loop of one of the next ``confirm_within_nodes`` query nodes implies the same correction: its implied
+     query pose agrees with the pending one's carried over by the odometry between the two queries, within
+     ``confirm_max_m`` / ``confirm_max_deg``. A right place with a poor PnP pose (few or clustered inliers)
+     passes V1 and V2 but is rarely repeated by the next node; true revisits come in runs.
+4. the accepted hypothesis becomes a loop link candidate -> query with ``T_from_to`` = T_candidate_query
+   (with V3, the confirmed pending link is added too), and the candidate's weight grows (revisit).
 """
 
 from __future__ import annotations
@@ -63,7 +69,9 @@ class Verification:
 @dataclass(frozen=True)
 class LoopResult:
     """One ``detect`` call: the hypotheses [(id, score)] best first, the accepted loop (``candidate_id``,
-    ``link``) or None, every verification tried {id: Verification}, nodes retrieved from LTM, timings (s)."""
+    ``link``) or None, the earlier pending loop it ``confirmed`` (rule V3) or None, ``pending_id`` the
+    candidate of a loop left waiting for confirmation, every verification tried {id: Verification}, nodes
+    retrieved from LTM, timings (s)."""
 
     query_id: int
     hypotheses: list[tuple[int, float]]
@@ -73,10 +81,26 @@ class LoopResult:
     retrieved: list[int] = field(default_factory=list)
     time_query_s: float = 0.0
     time_verify_s: float = 0.0
+    confirmed: Link | None = None
+    pending_id: int | None = None
 
     @property
     def accepted(self) -> bool:
         return self.link is not None
+
+    @property
+    def links(self) -> tuple[Link, ...]:
+        """The loop links this call added to the memory (0, 1, or 2 with a confirmed pending loop)."""
+        return tuple(lk for lk in (self.confirmed, self.link) if lk is not None)
+
+
+@dataclass(frozen=True)
+class PendingLoop:
+    """A loop that passed V1 and V2 and waits for rule V3: its link and the query pose it implies
+    (``T_world_query`` = T_world_candidate @ T_candidate_query)."""
+
+    link: Link
+    T_world_query: np.ndarray
 
 
 def match_descriptors(query: np.ndarray, train: np.ndarray, max_hamming: int, ratio: float
@@ -179,6 +203,8 @@ class LoopClosureDetector:
         c = self.config
         self.information = information_matrix(c.sigma_rot_rad, c.sigma_trans_m)
         self._last_loop_path_m: float | None = None  # query path length at the last accepted loop
+        self.pending: PendingLoop | None = None  # rule V3: the loop waiting for confirmation
+        self.unconfirmed = 0  # pending loops that expired without a confirming loop
 
     def hypotheses(self, node_id: int) -> list[tuple[int, float]]:
         """[(WM node id, similarity)] best first (ties: newest first); STM never searched."""
@@ -201,8 +227,31 @@ class LoopClosureDetector:
             return f"pose jump {dt:.2f} m / {dr:.1f} deg > {bound_t:.2f} m / {bound_r:.1f} deg"
         return ""
 
+    def disagreement(self, pending: PendingLoop, query_id: int, T_world_query: np.ndarray) -> str:
+        """Rule V3: '' if a new loop's implied query pose agrees with the pending loop's, carried over by the
+        odometry (current poses) from the pending query to this one; else the reason."""
+        c = self.config
+        T_a = self.memory.peek(pending.link.to_id).T_world_camera
+        T_b = self.memory.node(query_id).T_world_camera
+        predicted = pending.T_world_query @ invert_T(T_a) @ T_b
+        E = invert_T(predicted) @ T_world_query
+        dt, dr = float(np.linalg.norm(E[:3, 3])), rotation_deg(E[:3, :3])
+        if dt > c.confirm_max_m or dr > c.confirm_max_deg:
+            return (f"disagrees with the pending loop {pending.link.from_id}->{pending.link.to_id} by "
+                    f"{dt:.3f} m / {dr:.2f} deg > {c.confirm_max_m:.3f} m / {c.confirm_max_deg:.2f} deg")
+        return ""
+
+    def _live_pending(self, node_id: int) -> PendingLoop | None:
+        """The pending loop if its query is within ``confirm_within_nodes`` of ``node_id`` (else it expires)."""
+        p = self.pending
+        if p is not None and (node_id - p.link.to_id > self.config.confirm_within_nodes
+                              or p.link.from_id not in self.memory or p.link.to_id not in self.memory):
+            self.pending, p = None, None
+            self.unconfirmed += 1
+        return p
+
     def detect(self, node_id: int, K: CameraIntrinsics) -> LoopResult:
-        """Hypotheses, retrieval around the best, verification; the accepted loop link is added to memory."""
+        """Hypotheses, retrieval around the best, verification (V1-V3); accepted loop links go to memory."""
         c = self.config
         t0 = time.perf_counter()
         hyps = self.hypotheses(node_id)
@@ -212,26 +261,52 @@ class LoopClosureDetector:
             retrieved = self.memory.retrieve_neighbours(hyps[0][0])
         query = self.memory.node(node_id)
         verifications: dict[int, Verification] = {}
+        confirm = c.confirm_within_nodes > 0
+        pending = self._live_pending(node_id) if confirm else None
+        waiting: PendingLoop | None = None  # the first verified loop, should none be confirmed
         t1 = time.perf_counter()
+
+        def result(**kw: object) -> LoopResult:
+            return LoopResult(node_id, hyps, verifications=verifications, retrieved=retrieved, time_query_s=t_query,
+                              time_verify_s=time.perf_counter() - t1, **kw)  # type: ignore[arg-type]
+
         for cand_id, score in hyps[: c.max_verified]:
             if score < c.loop_threshold:
                 break
             v = verify(query.features, self.memory.node(cand_id).features, K, c, self.odometry_config)
-            if v.ok and c.check_prior:
+            if v.ok and c.check_prior:  # rule V2
                 reason = self.check_prior(node_id, cand_id, v.T_candidate_query)
                 if reason:
                     v = Verification(None, v.matches, v.inliers, reason)
+            link = None if not v.ok else Link("loop", cand_id, node_id, v.T_candidate_query, self.information)
+            if link is not None and confirm:  # rule V3
+                T_wq = self.memory.node(cand_id).T_world_camera @ v.T_candidate_query
+                if pending is None:
+                    verifications[cand_id] = v
+                    self.pending = PendingLoop(link, T_wq)
+                    log.debug("loop %d->%d (score %.3f) pending confirmation", cand_id, node_id, score)
+                    return result(pending_id=cand_id)
+                reason = self.disagreement(pending, node_id, T_wq)
+                if reason:
+                    waiting = waiting or PendingLoop(link, T_wq)
+                    v, link = Verification(None, v.matches, v.inliers, reason), None
             verifications[cand_id] = v
-            if not v.ok:
+            if link is None:
                 log.debug("loop %d->%d (score %.3f) rejected: %s", cand_id, node_id, score, v.reason)
                 continue
-            link = Link("loop", cand_id, node_id, v.T_candidate_query, self.information)
-            self.memory.add_link(link)
-            self.memory.mark_revisited(cand_id)
+            for lk in (() if pending is None else (pending.link,)) + (link,):
+                self.memory.add_link(lk)
+                if not self.memory.in_ltm(lk.from_id):
+                    self.memory.mark_revisited(lk.from_id)
+            self.pending = None
             self._last_loop_path_m = query.path_m
             retrieved += [i for i in self.memory.retrieve_neighbours(cand_id) if i not in retrieved]
-            log.info("loop closure %d -> %d: score %.3f, %d inliers of %d", cand_id, node_id, score, v.inliers,
-                     v.matches)
-            return LoopResult(node_id, hyps, cand_id, link, verifications, retrieved, t_query,
-                              time.perf_counter() - t1)
-        return LoopResult(node_id, hyps, None, None, verifications, retrieved, t_query, time.perf_counter() - t1)
+            log.info("loop closure %d -> %d: score %.3f, %d inliers of %d%s", cand_id, node_id, score, v.inliers,
+                     v.matches, "" if pending is None else
+                     f" (confirms {pending.link.from_id} -> {pending.link.to_id})")
+            return result(candidate_id=cand_id, link=link, confirmed=None if pending is None else pending.link)
+        if waiting is not None:  # the newest unconfirmed loop waits in turn; the older one is dropped
+            self.pending = waiting
+            self.unconfirmed += 1
+            return result(pending_id=waiting.link.from_id)
+        return result()

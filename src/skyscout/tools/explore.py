@@ -307,6 +307,7 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
         "odometry_recovered": c.recovered,
         "landed_on_odometry_loss": c.landed_on_loss,
         "loop_closures": None if stack.slam is None else stack.slam.stats.loops_accepted,
+        "loop_closures_unconfirmed": None if stack.slam is None else stack.slam.loops.unconfirmed,  # rule V3
         "speed_limit_m_s": settings.mission.speed_m_s,
         "cores": len(os.sched_getaffinity(0)),
     }

@@ -52,8 +52,8 @@ def build_map(path: str, settings: Settings, *, max_frames: int | None = None, m
         steps.append(step)
         if step.loop is not None and step.loop.verifications and loops_log is not None:
             loops_log.write(json.dumps({
-                "t": round(step.t, 4), "node": step.node_id, "accepted": step.loop.accepted,
-                "candidate": step.loop.candidate_id,
+                "t": round(step.t, 4), "node": step.node_id, "accepted": len(step.loop.links),  # links added
+                "candidate": step.loop.candidate_id, "pending": step.loop.pending_id,
                 "verified": {str(k): {"inliers": v.inliers, "matches": v.matches, "reason": v.reason}
                              for k, v in step.loop.verifications.items()}}) + "\n")
         return max_frames is None or len(steps) < max_frames
@@ -81,7 +81,8 @@ def build_map(path: str, settings: Settings, *, max_frames: int | None = None, m
         "tracked_ratio": sum(st.pose is not None for st in steps) / len(steps),
         "nodes": len(node_ids),
         "loop_closures": {"hypotheses_verified": s.hypotheses_verified, "accepted": s.loops_accepted,
-                          "rejected": s.loops_rejected, "rejections": s.rejections},
+                          "rejected": s.loops_rejected, "rejections": s.rejections, "pending": s.loops_pending,
+                          "unconfirmed": slam.loops.unconfirmed},
         "optimisations": s.optimisations,
         "optimisation_ms_median": _median(s.optimisation_ms),
         "ate_rmse_m_odometry": _ate(t_nodes, T_odo, gt_t, gt_T),
