@@ -218,11 +218,12 @@ def test_campaign_wide_overrides_change_the_spec_hash_not_the_run_ids() -> None:
         with_overrides(spec, ["sim.camera.rate_hz=-1"])
 
 
-def test_the_documented_mission_campaign_spec_expands_to_its_18_runs(tmp_path: Path) -> None:
+def test_the_documented_mission_campaign_spec_expands_to_its_26_runs(tmp_path: Path) -> None:
     """benchmarks/campaigns/missions.yaml (docs/mission.md) stays a valid spec with the runs it documents."""
     spec = load_spec(Path(__file__).resolve().parents[1] / "benchmarks" / "campaigns" / "missions.yaml")
     tasks = expand(spec, tmp_path)
     names = sorted({t.run_id.split("--seed")[0] for t in tasks})
-    assert len(tasks) == 22 and names == ["lshape-full", "room-blackouts", "room-full", "room-groundtruth",
+    assert len(tasks) == 26 and names == ["lshape-full", "room-blackouts", "room-full", "room-groundtruth",
                                           "room-noheight"]
     assert sum(t.run_id.startswith("room-full") for t in tasks) == 10
+    assert sum(t.run_id.startswith("lshape-full") for t in tasks) == 8

@@ -365,3 +365,41 @@ def test_after_a_stop_the_vehicle_turns_to_face_its_new_route_before_moving() ->
     mission._drive(20.0, p)
     mission._drive(20.0 + cfg.turn_max_s, p)
     assert [c[1] for c in ap.calls] == [(1.0, 1.0, 1.0), (1.5, 1.0, 1.0)]
+
+
+def test_a_goal_found_in_an_obstacle_on_the_way_is_dropped_for_good() -> None:
+    """§4.5 on the map seen on the way: a goal that passed the occupied-voxel check when chosen (a table top
+    at flight height, seen edge-on) fails it at a later replan once voxels appear there; it is marked
+    unreachable (never chosen again) and another goal is selected. A goal that stays clear is kept."""
+    from types import SimpleNamespace
+
+    from skyscout.config import MissionConfig, Settings
+    from skyscout.mission import Mission, Phase
+
+    occupied = {"goal": False}
+    asked: list[tuple] = []
+
+    def is_reachable(xy, z):
+        asked.append((round(float(xy[0]), 3), round(float(xy[1]), 3), z))
+        return not occupied["goal"]
+
+    stack = SimpleNamespace(settings=Settings(), last_vff=None, update_map=lambda p: None, is_reachable=is_reachable,
+                            detect_frontiers=lambda p: None, stop=SimpleNamespace(latched=False), grid=None)
+    events: list[tuple] = []
+    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), np.array([0.0, 0.0, 1.0]), 0.0,  # type: ignore[arg-type]
+                      on_event=lambda t, kind, **kw: events.append((kind, kw)))
+    mission.phase = Phase.EXPLORE
+    mission._plan_route = lambda p: True  # type: ignore[method-assign]
+    mission._drive = lambda t, p: None  # type: ignore[method-assign]
+    mission._goal, mission._goal_t = np.array([5.125, 3.775, 1.0]), 0.0
+    p = np.array([6.2, 4.8, 1.0])
+    mission._explore(1.0, p, 0.0)  # a replan with the goal still clear: kept
+    assert mission._goal is not None and asked == [(5.125, 3.775, 1.0)]
+    occupied["goal"] = True
+    mission._explore(1.5, p, 0.0)  # not yet time to replan: not asked
+    assert mission._goal is not None and len(asked) == 1
+    mission._explore(2.0, p, 0.0)  # next replan: the table top is in the map now
+    assert mission._goal is None and mission.counters.unreachable_on_way == 1
+    assert mission.selector.unreachable_goals == [(5.125, 3.775)]
+    assert ("goal_unreachable", {"goal_xy": [5.125, 3.775]}) in events
+    assert mission.counters.given_up == 0  # not a deferred failure: unreachable for good

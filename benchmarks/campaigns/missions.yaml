@@ -1,5 +1,5 @@
-# The exploration missions of docs/mission.md ("The current code: a 22-run campaign"):
-#   skyscout campaign benchmarks/campaigns/missions.yaml --workers 2     (about 40 min on 2 cores)
+# The exploration missions of docs/mission.md ("The current code: a 26-run campaign"):
+#   skyscout campaign benchmarks/campaigns/missions.yaml --workers 2     (about 30 min on 2 cores)
 name: missions
 experiments:
   - kind: explore
@@ -13,7 +13,7 @@ experiments:
     name: lshape-full
     scene: lshape
     estimator: full
-    seeds: [0, 1, 2, 3]
+    seeds: [0, 1, 2, 3, 4, 5, 6, 7]
     max_time_s: 900
     mission_report: false
   - kind: explore

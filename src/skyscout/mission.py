@@ -43,6 +43,7 @@ class MissionCounters:
     goals: list[dict] = field(default_factory=list)  # chosen frontier goals
     waypoints: list[tuple[float, float, float, float, float, str]] = field(default_factory=list)
     given_up: int = 0  # goals abandoned without reaching them (deferred for a retry, see FrontierSelector)
+    unreachable_on_way: int = 0  # goals the §4.5 check refused on a map updated on the way there
     goal_timeouts: int = 0
     reactive_stops: int = 0
     odometry_losses: int = 0  # losses longer than max_lost_s, and bursts of flaky_losses short ones
@@ -178,6 +179,8 @@ class Mission:
         if t >= self._next_replan or reached or self._goal is None:
             self._next_replan = t + c.replan_period_s
             self.stack.update_map(position_m)
+            if not reached and self._goal is not None and not self.stack.is_reachable(self._goal[:2], self._goal[2]):
+                self._drop_unreachable(t)  # §4.5 again on the map seen on the way: the goal is in an obstacle
             if reached or self._goal is None:
                 self._select(t, position_m)
                 if self.phase != Phase.EXPLORE:
@@ -293,6 +296,17 @@ class Mission:
             return False
         self.ap.goto(self._turn_at, yaw)
         return True
+
+    def _drop_unreachable(self, t: float) -> None:
+        """The current goal failed the §4.5 occupied-voxel check on the current map: unreachable for good
+        (like a refusal at selection), e.g. a frontier over a table top at flight height, seen edge-on when
+        chosen and occupied once the vehicle came near."""
+        goal = self._goal[:2]
+        self.selector.mark_unreachable(goal)
+        self.counters.unreachable_on_way += 1
+        log.info("t=%.1f goal (%.2f, %.2f) unreachable on the updated map: another goal", t, goal[0], goal[1])
+        self._event(t, "goal_unreachable", goal_xy=[round(float(v), 3) for v in goal])
+        self._goal = None
 
     def _give_up(self, t: float, why: str) -> None:
         """Abandon the current goal: not a visit, so the selector defers it for a later retry."""
