@@ -206,6 +206,29 @@ def test_projection_three_valued_and_band():
         project_grid(OccupancyMap3D(), (0.25, 2.0))
 
 
+def test_cached_leaves_follow_every_change_and_the_grid_matches_the_box_query():
+    """The whole-tree ``leaves()`` is cached (post-flight grid and metrics share one pass): a new cloud, an
+    ``insert_occupied`` or a rebuild shows at once; the cache is read-only; the grid projected from it is
+    the one of the bounded box query."""
+    m = OccupancyMap3D()
+    origin = np.array([0.0, 0.0, 1.0])
+    m.insert_cloud(wall_cloud(2.0), origin)
+    first = m.leaves()
+    assert m.leaves() is first and not first[0].flags.writeable
+    n_wall = len(m.occupied_centres())
+    m.insert_cloud(wall_cloud(3.0) + [0.0, 3.0, 0.0], origin)  # a second wall off to the side
+    assert m.leaves() is not first and len(m.occupied_centres()) > n_wall
+    m.insert_occupied(np.array([[-1.0, -1.0, 1.0]]))
+    assert np.linalg.norm(m.occupied_centres() - [-1.0, -1.0, 1.0], axis=1).min() < 0.05
+    g = project_grid(m, (0.25, 2.0))  # from the whole-tree pass
+    (x0, y0), (h, w) = g.origin_xy_m, g.shape
+    boxed = project_grid(m, (0.25, 2.0), bounds_xy_m=(x0, y0, x0 + w * g.resolution_m, y0 + h * g.resolution_m))
+    assert boxed.shape == g.shape and np.array_equal(boxed.data, g.data)  # from the box query
+    assert (g.data == CellState.OCCUPIED).sum() > 0 and (g.data == CellState.FREE).sum() > 0
+    m.rebuild([])
+    assert len(m.occupied_centres()) == 0
+
+
 def test_projection_cells_match_ground_truth_convention():
     scene = load_scene("room")
     gt = occupancy_grid(scene, 1.0, 0.05)

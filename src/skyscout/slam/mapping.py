@@ -158,6 +158,8 @@ class OccupancyMap3D:
         self.clouds_inserted = 0
         self.points_inserted = 0
         self.points_skipped = 0  # non-finite rows dropped by insert_cloud
+        self._revision = 0  # bumped by every change of the tree: the key of the cached ``leaves()``
+        self._leaves_cache: tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
     def _new_tree(self, resolution_m: float) -> pyoctomap.OcTree:
         c = self.config
@@ -198,6 +200,7 @@ class OccupancyMap3D:
             log.debug("insert_cloud: empty cloud, nothing inserted")
             return 0
         self.tree.insertPointCloud(np.ascontiguousarray(pts), origin, max_range=float(self.config.max_range_m))
+        self._revision += 1
         self.clouds_inserted += 1
         self.points_inserted += len(pts)
         return len(pts)
@@ -221,6 +224,7 @@ class OccupancyMap3D:
             return 0
         self.tree.updateNodes(pts, True, lazy_eval=True)
         self.tree.updateInnerOccupancy()
+        self._revision += 1
         self.points_inserted += len(pts)
         return len(pts)
 
@@ -231,6 +235,7 @@ class OccupancyMap3D:
         Returns the number of points inserted.
         """
         self.tree = self._new_tree(self.config.resolution_m)
+        self._revision += 1
         self.clouds_inserted = self.points_inserted = self.points_skipped = 0
         return sum(self.insert_node(T, cloud) for T, cloud in nodes)
 
@@ -264,14 +269,27 @@ class OccupancyMap3D:
     def leaves(self, bbx_min: np.ndarray | None = None, bbx_max: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """All known leaves (optionally those meeting a world box): (N, 3) centres, (N,) edge lengths in
-        metres, (N,) bool occupied. Pruned leaves are larger than the resolution."""
+        metres, (N,) bool occupied. Pruned leaves are larger than the resolution. The whole-tree result is
+        cached until the tree changes (read-only arrays): the post-flight metrics and grid share one pass."""
         if self.tree.size() == 0:
             return np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=bool)
-        if bbx_min is None or bbx_max is None:
+        whole = bbx_min is None or bbx_max is None
+        if whole and self._leaves_cache is not None and self._leaves_cache[0] == self._revision:
+            return self._leaves_cache[1]
+        out = self._iterate_leaves(None if whole else (bbx_min, bbx_max))
+        if whole:
+            for a in out:
+                a.flags.writeable = False
+            self._leaves_cache = (self._revision, out)
+        return out
+
+    def _iterate_leaves(self, bbx: tuple[np.ndarray, np.ndarray] | None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if bbx is None:
             iterator = self.tree.begin_leafs()
         else:
-            iterator = self.tree.begin_leafs_bbx(np.asarray(bbx_min, dtype=np.float64),
-                                                 np.asarray(bbx_max, dtype=np.float64))
+            iterator = self.tree.begin_leafs_bbx(np.asarray(bbx[0], dtype=np.float64),
+                                                 np.asarray(bbx[1], dtype=np.float64))
         centres, sizes, occupied = [], [], []
         occ = self.tree.isNodeOccupied
         for it in iterator:
@@ -403,7 +421,10 @@ def project_grid(
     if bounds_xy_m is not None:
         lo[:2] = bounds_xy_m[:2]
         hi[:2] = bounds_xy_m[2:]
-    centres, sizes, occupied = octomap.leaves(lo, hi)
+    if bounds_xy_m is None:  # the box spans the whole tree in x, y: the cached whole-tree pass, z filtered below
+        centres, sizes, occupied = octomap.leaves()
+    else:
+        centres, sizes, occupied = octomap.leaves(lo, hi)
     # the bbx iterator works on whole keys: keep only leaves really overlapping the band
     half = sizes / 2
     keep = (centres[:, 2] + half > z_min + _CELL_EPS * res) & (centres[:, 2] - half < z_max - _CELL_EPS * res)
