@@ -299,8 +299,7 @@ class Mission:
 
     def _drop_unreachable(self, t: float) -> None:
         """The current goal failed the §4.5 occupied-voxel check on the current map: unreachable for good
-        (like a refusal at selection), e.g. a frontier over a table top at flight height, seen edge-on when
-        chosen and occupied once the vehicle came near."""
+        (like a refusal at selection), e.g. a goal by an obstacle the map had not seen when it was chosen."""
         goal = self._goal[:2]
         self.selector.mark_unreachable(goal)
         self.counters.unreachable_on_way += 1
