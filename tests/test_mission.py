@@ -403,3 +403,29 @@ def test_a_goal_found_in_an_obstacle_on_the_way_is_dropped_for_good() -> None:
     assert mission.selector.unreachable_goals == [(5.125, 3.775)]
     assert ("goal_unreachable", {"goal_xy": [5.125, 3.775]}) in events
     assert mission.counters.given_up == 0  # not a deferred failure: unreachable for good
+
+
+def test_the_end_of_a_route_to_a_moved_goal_counts_as_reaching_it() -> None:
+    """The route planner moves a goal it cannot reach with the vehicle's clearance (a frontier over a table
+    top at flight height) to the nearest open cell, up to twice the clearance away; the route never leads
+    beyond it. Arriving there is reaching the goal: the vehicle does not hover there until a timeout. Short
+    of the route's end, or with the route ending at the goal itself, only the goal's own radius counts."""
+    from types import SimpleNamespace
+
+    from skyscout.config import MissionConfig, Settings
+    from skyscout.mission import Mission
+
+    stack = SimpleNamespace(settings=Settings(), last_vff=None)
+    cfg = MissionConfig()
+    mission = Mission(stack, _FakeAutopilot(), cfg, np.array([0.0, 0.0, 1.0]), 0.0)  # type: ignore[arg-type]
+    mission._goal = np.array([5.125, 3.775, 1.0])
+    mission._route = np.array([[6.0, 4.6], [5.4, 4.5], [4.775, 4.375]])  # ends 0.695 m from the goal
+    assert mission._reached(np.array([4.8, 4.4, 1.0]))  # at the route's end
+    assert not mission._reached(np.array([5.4, 4.5, 1.0]))  # on the way (0.77 m from the goal, 0.64 from the end)
+    mission._route = np.array([[6.0, 4.6], [5.125, 3.775]])  # a route to the goal itself
+    assert not mission._reached(np.array([4.8, 4.4, 1.0]))
+    assert mission._reached(np.array([5.125 + 0.9 * cfg.goal_reached_m, 3.775, 1.0]))
+    mission._route = None
+    assert mission._reached(np.array([5.3, 3.8, 1.0])) and not mission._reached(np.array([5.8, 3.8, 1.0]))
+    mission._goal = None
+    assert not mission._reached(np.array([5.125, 3.775, 1.0]))

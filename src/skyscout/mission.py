@@ -171,7 +171,7 @@ class Mission:
                 self._give_up(t, "reactive stops")  # stopped again and again: try the others first
             self._next_replan = t + c.stop_hold_s
             return
-        reached = self._goal is not None and np.linalg.norm(position_m[:2] - self._goal[:2]) < c.goal_reached_m
+        reached = self._reached(position_m)
         timed_out = self._goal is not None and t - self._goal_t > c.goal_timeout_s
         if timed_out:
             self.counters.goal_timeouts += 1
@@ -190,6 +190,18 @@ class Mission:
                 return
         if self._goal is not None and t >= self._next_plan:
             self._drive(t, position_m)
+
+    def _reached(self, position_m: np.ndarray) -> bool:
+        """Within goal_reached_m of the goal, or of the route's end when the route ends farther from the goal:
+        the route planner moved the goal to the nearest cell with the vehicle's clearance (a frontier cell by
+        a wall or an obstacle), the nearest the vehicle may come; the route never leads beyond it."""
+        if self._goal is None:
+            return False
+        r = self.config.goal_reached_m
+        if np.linalg.norm(position_m[:2] - self._goal[:2]) < r:
+            return True
+        end = None if self._route is None or len(self._route) == 0 else self._route[-1]
+        return end is not None and bool(np.linalg.norm(position_m[:2] - end) < r)
 
     def _heading_towards_view(self, position_m: np.ndarray, yaw_rad: float) -> bool:
         """Does the last waypoint lie ahead of the camera, within 45 deg of its axis (and > 2 cm ahead)? A
