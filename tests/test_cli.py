@@ -138,3 +138,13 @@ def _make_run_folder(args) -> str:
     run = RunFolder(runs_dir, "explore", Settings(), now=now)
     run.close()
     return str(run.path)
+
+
+def test_text_output_aligns_every_key_however_long(capsys) -> None:
+    """The key: value lines of a command's text output line their colons up, long keys included."""
+    from skyscout.cli import _emit
+
+    _emit({"crashed": False, "loop_closures_unconfirmed": 3, "rmse_cm": {"x": 1.0}}, as_json=False)
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 3 and len({line.index(":") for line in lines}) == 1
+    assert lines[1] == "loop_closures_unconfirmed: 3"

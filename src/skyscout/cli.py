@@ -66,8 +66,9 @@ def _emit(result: dict[str, Any], as_json: bool) -> None:
     if as_json:
         typer.echo(json.dumps(result))
     else:
+        width = max((len(k) for k in result), default=0)
         for key, value in result.items():
-            typer.echo(f"{key:>22}: {value}")
+            typer.echo(f"{key:>{width}}: {value}")
 
 
 @sim_app.command("fly")
