@@ -163,6 +163,41 @@ def test_synthetic_wall_trajectory_is_recovered(bundle_adjustment: bool) -> None
     assert sum(r.keyframe for r in res) >= 2  # the map was extended (and adjusted when enabled)
 
 
+@pytest.mark.parametrize("gyro", [False, True])
+@pytest.mark.parametrize("map_keyframes", [3, 30])
+def test_map_points_live_for_map_keyframes_key_frames_unseen(map_keyframes: int, gyro: bool) -> None:
+    """The feature map forgets a point only after ``map_keyframes`` key frames that did not see it
+    (``map_keyframes_gyro`` when rates are given): the camera slides along a wall until its first view is out
+    of sight, with a key frame every frame."""
+    K = CameraIntrinsics(320, 240, 216.5, 216.5, 159.5, 119.5)
+    tex = _textured_wall(size=2048)
+    n = 24
+    t = np.arange(n) / 15.0
+    T_gt = make_T(euler_to_matrix(0 * t, 0 * t, 0 * t), np.column_stack([-3.0 + 3.0 * t, 0 * t, 0 * t]))
+    other = 33 - map_keyframes  # the size that must not apply
+    sizes = ({"map_keyframes_gyro": map_keyframes, "map_max_points_gyro": 20000, "map_keyframes": other} if gyro
+             else {"map_keyframes": map_keyframes, "map_max_points": 20000, "map_keyframes_gyro": other})
+    odo = RgbdOdometry(OdometryConfig(keyframe_min_inliers=400, keyframe_ratio=1.0, **sizes), K,
+                       initial_T_world_camera=T_gt[0])
+    ts, w = _gyro_of(T_gt, t)
+    j = 0
+    res = []
+    for i in range(n):
+        while gyro and j < len(ts) and ts[j] <= t[i] + 1e-12:
+            odo.add_gyro(ts[j], w[j])
+            j += 1
+        res.append(odo.update(_render_wall(tex, T_gt[i], K, t[i], wall_size_m=16.0)))
+    assert odo.gyro_given == gyro
+    assert all(r.pose is not None for r in res), [r.reason for r in res]
+    n_kf = sum(r.keyframe for r in res)
+    first = res[0].map_points  # the first key frame's points: ids 0 .. first - 1
+    kept = int((odo.map.ids < first).sum())
+    if map_keyframes > n_kf:
+        assert kept > 0  # seen in the first frames, then within the last map_keyframes key frames
+    else:
+        assert kept == 0 and n_kf > map_keyframes
+
+
 def test_config_refuses_unknown_and_out_of_range_keys() -> None:
     from pydantic import ValidationError
 

@@ -90,6 +90,13 @@ class OdometryConfig(_Block):
     map_max_points: int = Field(3000, ge=100)  # OdomF2M/MaxSize
     average_points: bool = False  # matched points: running mean over key frames (RTAB-Map keeps the first)
     map_keyframes: int = Field(10, ge=1)  # points not seen in the last N key frames are dropped
+    # the same two when the gyro aids the odometry (rates given): its tight prior leaves the images little say
+    # in the yaw, which they can only hold against the gyro's bias with points that live longer than the
+    # mission's turns (a key frame every few frames at 45 deg/s). L-shape seed 0: 92.2 -> 99.2 % strict, yaw
+    # RMSE 0.88 -> 0.40 deg; on images alone (redkitchen) 6000 points made the ATE 4.44 -> 5.20 cm, so the
+    # image-only sizes stay (docs/odometry.md, step 6)
+    map_keyframes_gyro: int = Field(30, ge=1)
+    map_max_points_gyro: int = Field(6000, ge=100)
 
 
 class MapConfig(_Block):

@@ -140,6 +140,7 @@ class RgbdOdometry:
         self.gyro = GyroIntegrator(self.config.gyro_max_gap_s)
         self._t_last: float | None = None  # time of the last tracked frame
         self.gyro_frames = 0  # frames tracked with the gyro's rotation prior
+        self._gyro_given = False
 
     # ------------------------------------------------------------------ public
     @property
@@ -152,8 +153,14 @@ class RgbdOdometry:
             raise RuntimeError("start_at() must be called before the first frame")
         self._T0 = np.asarray(T_world_camera, dtype=np.float64).copy()
 
+    @property
+    def gyro_given(self) -> bool:
+        """Rates have been given (``add_gyro``) and gyro aiding is on: the map keeps the ``*_gyro`` sizes."""
+        return self.config.gyro_aiding and self._gyro_given
+
     def add_gyro(self, t: float, omega_camera_rad_s: np.ndarray) -> None:
         """One gyro sample (3,) rad/s rotated into the camera frame (R_camera_body @ gyro), in time order."""
+        self._gyro_given = True
         self.gyro.add(t, omega_camera_rad_s)
 
     def predict(self, t: float | None = None) -> np.ndarray:
@@ -346,12 +353,15 @@ class RgbdOdometry:
                                         np.concatenate([feats.uv[fi_in], feats.uv[new]]),
                                         np.concatenate([feats.xyz_c[fi_in, 2], feats.xyz_c[new, 2]])))
         # forget points not seen in the last map_keyframes key frames, then the oldest beyond map_max_points
-        keep = m.last_kf > kf_id - c.map_keyframes
-        if keep.sum() > c.map_max_points:
-            cut = np.sort(m.last_kf[keep])[-c.map_max_points]
+        # (longer with the gyro: OdometryConfig.map_keyframes_gyro)
+        n_kf, n_max = (c.map_keyframes_gyro, c.map_max_points_gyro) if self.gyro_given else (c.map_keyframes,
+                                                                                         c.map_max_points)
+        keep = m.last_kf > kf_id - n_kf
+        if keep.sum() > n_max:
+            cut = np.sort(m.last_kf[keep])[-n_max]
             keep &= m.last_kf >= cut
         m.keep(keep)
-        self.keyframes = [k for k in self.keyframes if k.kf_id > kf_id - c.map_keyframes]
+        self.keyframes = [k for k in self.keyframes if k.kf_id > kf_id - n_kf]
 
     def _bundle_adjust(self, T_cur: np.ndarray, uv_cur: np.ndarray, z_cur: np.ndarray, mrows_cur: np.ndarray,
                        K: CameraIntrinsics) -> np.ndarray:
