@@ -227,3 +227,12 @@ def test_the_documented_mission_campaign_spec_expands_to_its_26_runs(tmp_path: P
                                           "room-noheight"]
     assert sum(t.run_id.startswith("room-full") for t in tasks) == 10
     assert sum(t.run_id.startswith("lshape-full") for t in tasks) == 8
+
+
+def test_the_fresh_seed_campaign_spec_never_repeats_a_seed_of_the_documented_one(tmp_path: Path) -> None:
+    """benchmarks/campaigns/missions_more_seeds.yaml: 18 full-estimator runs on seeds missions.yaml never flies."""
+    root = Path(__file__).resolve().parents[1] / "benchmarks" / "campaigns"
+    fresh = expand(load_spec(root / "missions_more_seeds.yaml"), tmp_path / "a")
+    known = expand(load_spec(root / "missions.yaml"), tmp_path / "b")
+    assert len(fresh) == 18 and not {t.run_id for t in fresh} & {t.run_id for t in known}
+    assert {t.run_id.split("--seed")[0] for t in fresh} == {"room-full", "lshape-full"}
