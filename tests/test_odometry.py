@@ -190,6 +190,7 @@ def test_map_points_live_for_map_keyframes_key_frames_unseen(map_keyframes: int,
     assert odo.gyro_given == gyro
     assert all(r.pose is not None for r in res), [r.reason for r in res]
     n_kf = sum(r.keyframe for r in res)
+    assert 3 < n_kf < 30  # so the two sizes land on the two sides of it
     first = res[0].map_points  # the first key frame's points: ids 0 .. first - 1
     kept = int((odo.map.ids < first).sum())
     if map_keyframes > n_kf:
