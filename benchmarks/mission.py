@@ -1,13 +1,15 @@
 """The exploration mission (§5.2.2) over several seeds: Tables 3-4 figures, stall frequency, per-block time.
 
 Run: .venv/bin/python benchmarks/mission.py [--scene room] [--runs 3] [--seed 0] [--estimator full]
-     [--no-height] [--max-time 420] [--set key=value ...] [--json-out FILE]
+     [--no-height] [--max-time 420] [--cpu N] [--set key=value ...] [--json-out FILE]
 
 Each run is one ``skyscout explore`` (a subprocess, so runs do not share memory or JIT state); its
 ``metrics.json`` is read back. Printed: one row per run (exploration time, completeness, crash, fused-pose
-RMSE, VFF stalls and escapes, reactive stops, wall / flight time), then the medians of the per-block compute
+RMSE, VFF stalls and escapes, reactive stops, the mission loop's and the whole command's wall time against
+the flight time), then the medians of the per-block compute
 times beside the dissertation's figures (VFF 30 ms, fusion 2 ms) and our targets (VFF <= 1 ms, fusion <=
-0.2 ms, WFD <= 5 ms). The machine is shared: the load average is printed before and after.
+0.2 ms, WFD <= 5 ms). ``--cpu N`` pins every run to CPU N (the one-core target: the whole command, start
+to report.html, within the flight time). The machine is shared: the load average is printed before and after.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 log = logging.getLogger("bench")
@@ -32,18 +35,22 @@ TARGET = {"room": 120.0, "lshape": 600.0}
 
 
 def run_once(scene: str, seed: int, estimator: str, no_height: bool, max_time: float, overrides: list[str],
-             runs_dir: Path) -> dict:
-    """One mission as a subprocess; its metrics (``crashed`` etc.) or ``{"error": ...}``."""
+             runs_dir: Path, cpu: int | None = None) -> dict:
+    """One mission as a subprocess; its metrics (``crashed`` etc.) plus ``whole_s``, the subprocess's wall
+    time from start to exit, or ``{"error": ...}``. ``cpu``: pin the subprocess to that CPU."""
     cmd = [sys.executable, "-m", "skyscout.cli", "explore", "--scene", scene, "--seed", str(seed), "--estimator",
            estimator, "--max-time", str(max_time), "--json", "--set", f"run.runs_dir={runs_dir}"]
     if no_height:
         cmd.append("--no-height")
     for o in overrides:
         cmd += ["--set", o]
-    r = subprocess.run(cmd, capture_output=True, text=True)
+    pin = None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, check=False, capture_output=True, text=True, preexec_fn=pin)
+    whole_s = time.perf_counter() - t0
     if r.returncode not in (0, 1) or not r.stdout.strip():
         return {"seed": seed, "error": r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}"}
-    return json.loads(r.stdout)
+    return json.loads(r.stdout) | {"whole_s": whole_s}
 
 
 def _fmt(v, nd: int = 1) -> str:
@@ -58,6 +65,7 @@ def main() -> None:
     ap.add_argument("--estimator", default="full", choices=["full", "groundtruth"])
     ap.add_argument("--no-height", action="store_true")
     ap.add_argument("--max-time", type=float, default=420.0)
+    ap.add_argument("--cpu", type=int, help="pin every run to this CPU (e.g. 0)")
     ap.add_argument("--set", action="append", default=[], dest="overrides")
     ap.add_argument("--json-out", type=Path)
     a = ap.parse_args()
@@ -66,7 +74,7 @@ def main() -> None:
     results = []
     with tempfile.TemporaryDirectory(prefix="skyscout-bench-") as tmp:
         for k in range(a.runs):
-            m = run_once(a.scene, a.seed + k, a.estimator, a.no_height, a.max_time, a.overrides, Path(tmp))
+            m = run_once(a.scene, a.seed + k, a.estimator, a.no_height, a.max_time, a.overrides, Path(tmp), a.cpu)
             results.append(m)
             log.info("run %d/%d seed %d: %s", k + 1, a.runs, a.seed + k,
                      m.get("error") or f"explored in {_fmt(m.get('exploration_time_s'))} s, "
@@ -74,16 +82,19 @@ def main() -> None:
     load1 = os.getloadavg()
     ok = [m for m in results if "error" not in m]
     log.info("")
-    log.info("%s, estimator %s%s, %d runs, load %.1f -> %.1f", a.scene, a.estimator,
-             " (no height block)" if a.no_height else "", a.runs, load0[0], load1[0])
-    log.info("| seed | explored s | complete % | crashed | rmse x/y/z cm | yaw deg | stalls/escapes | stops | wall/flight |")
-    log.info("|---|---|---|---|---|---|---|---|---|")
+    log.info("%s, estimator %s%s, %d runs%s, load %.1f -> %.1f", a.scene, a.estimator,
+             " (no height block)" if a.no_height else "", a.runs, "" if a.cpu is None else f", pinned to CPU {a.cpu}",
+             load0[0], load1[0])
+    log.info("| seed | explored s | complete % | crashed | rmse x/y/z cm | yaw deg | stalls/escapes | stops "
+             "| loop / post-flight / whole / flight s | whole / flight |")
+    log.info("|---|---|---|---|---|---|---|---|---|---|")
     for m in ok:
         r, d = m["rmse_cm"], m["rmse_deg"]
-        log.info("| %d | %s | %.1f | %s | %s / %s / %s | %s | %d / %d | %d | %.0f / %.0f s |", m["seed"],
-                 _fmt(m["exploration_time_s"]), 100 * m["completeness"], m["crashed"], _fmt(r["x"]), _fmt(r["y"]),
-                 _fmt(r["z"]), _fmt(d["yaw"], 2), m["stalls"], m["escapes"], m["reactive_stops"], m["wall_time_s"],
-                 m["flight_time_s"])
+        log.info("| %d | %s | %.1f | %s | %s / %s / %s | %s | %d / %d | %d | %.1f / %.1f / %.1f / %.1f | %.2f |",
+                 m["seed"], _fmt(m["exploration_time_s"]), 100 * m["completeness"], m["crashed"], _fmt(r["x"]),
+                 _fmt(r["y"]), _fmt(r["z"]), _fmt(d["yaw"], 2), m["stalls"], m["escapes"], m["reactive_stops"],
+                 m["wall_time_s"], m["post_flight_s"], m["whole_s"], m["flight_time_s"],
+                 m["whole_s"] / m["flight_time_s"])
     for m in results:
         if "error" in m:
             log.info("| %d | failed: %s |", m["seed"], m["error"])
@@ -110,7 +121,10 @@ def main() -> None:
         log.info("| RMSE yaw (median) | %s deg | %s | <= 1 |", _fmt(statistics.median(yaws), 2) if yaws else "-",
                  ref.get("yaw_deg", "-"))
         ratio = [m["wall_time_s"] / m["flight_time_s"] for m in ok]
-        log.info("| wall / flight time (median) | %.2f | - | <= 1 on one core |", statistics.median(ratio))
+        whole = [m["whole_s"] / m["flight_time_s"] for m in ok]
+        log.info("| mission loop wall / flight time (median) | %.2f | - | - |", statistics.median(ratio))
+        log.info("| whole command wall / flight time (median, max) | %.2f, %.2f | - | <= 1 on one core (--cpu) |",
+                 statistics.median(whole), max(whole))
         log.info("")
         log.info("| block | median of run medians ms | dissertation | target |")
         log.info("|---|---|---|---|")

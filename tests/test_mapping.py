@@ -139,6 +139,142 @@ def test_insert_node_and_rebuild_from_corrected_poses():
         m.insert_node(np.eye(3), cloud)
 
 
+def _voxel_states(m: OccupancyMap3D) -> tuple[set, set]:
+    """(occupied, free) voxel keys at the finest resolution, pruned leaves expanded."""
+    from skyscout.slam.mapping import _expand_leaves
+
+    centres, sizes, occupied = m.leaves()
+
+    def keys(sel: np.ndarray) -> set:
+        pts = _expand_leaves(centres[sel], sizes[sel], m.resolution_m)
+        return set(map(tuple, np.floor(pts / m.resolution_m).astype(int).tolist()))
+
+    return keys(occupied), keys(~occupied)
+
+
+def _overlapping_views() -> list[tuple[np.ndarray, np.ndarray]]:
+    """Six nodes looking at two walls from several places: later rays cross voxels earlier ones hit and the
+    other way round, so the voxels' log-odds go up and down (the order of updates matters)."""
+    depth = np.full((48, 64), 2.0, dtype=np.float32)
+    depth[:, 40:] = 1.2  # a nearer wall on the right half
+    cloud = depth_cloud(depth, K, stride=1, voxel_m=0.025)
+    return [(pose(x, y, z), cloud) for x, y, z in
+            [(0.0, 0.0, 1.0), (0.4, 0.1, 1.0), (0.8, -0.2, 1.1), (1.6, 0.0, 1.0), (1.2, 0.3, 0.9), (0.2, -0.4, 1.0)]]
+
+
+def test_lazy_batch_insertion_gives_the_leaves_of_one_insertion_per_node():
+    nodes = _overlapping_views()
+    eager = OccupancyMap3D()
+    for T, cloud in nodes:
+        eager.insert_node(T, cloud)
+    batch = OccupancyMap3D()
+    assert batch.insert_nodes(nodes) == eager.points_inserted
+    occ, free = _voxel_states(batch)
+    assert (occ, free) == _voxel_states(eager)
+    # the test sees the order: the views overwrite one another (a wall seen free from behind elsewhere)
+    first = OccupancyMap3D()
+    first.insert_nodes(nodes[:1])
+    assert _voxel_states(first)[0] - occ, "no voxel occupied after the first view was freed later"
+    rebuilt = OccupancyMap3D()
+    rebuilt.insert_node(pose(3.0, 3.0, 1.0), nodes[0][1])  # gone after the rebuild
+    rebuilt.rebuild(nodes)
+    assert _voxel_states(rebuilt) == (occ, free)
+
+
+def test_max_likelihood_keeps_every_voxel_state_and_prunes(tmp_path):
+    m = OccupancyMap3D()
+    m.insert_nodes(_overlapping_views())
+    states, n_leaves = _voxel_states(m), len(m.leaves()[0])
+    m.to_max_likelihood()
+    assert _voxel_states(m) == states
+    assert len(m.leaves()[0]) < n_leaves  # pruned: the leaf cache followed the change
+    c = m.config
+    values = {round(m.tree.search(p).getOccupancy(), 4) for p in m.occupied_centres()[::50]}
+    assert values == {round(c.clamping_max, 4)}
+    # save_bt does the same to the tree (OctoMap's writeBinary), and says so through the leaf cache
+    again = OccupancyMap3D()
+    again.insert_nodes(_overlapping_views())
+    before = again.leaves()
+    again.save_bt(tmp_path / "map.bt")
+    assert again.leaves() is not before and _voxel_states(again) == states
+    assert _voxel_states(OccupancyMap3D.load_bt(tmp_path / "map.bt")) == states
+
+
+def _random_views(seed: int, n: int = 12) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Nodes at random positions and headings (yaw, pitch) in a 4 m box, each seeing a noisy, slanted
+    depth image: rays in every direction, through each other's voxels, some ending past 1.5 m."""
+    rng = np.random.default_rng(seed)
+    nodes = []
+    for _ in range(n):
+        depth = (1.0 + 2.5 * rng.random((48, 64)) ** 2).astype(np.float32)
+        depth[:, :32] = np.linspace(0.8, 3.5, 32)[None, :]  # a slanted wall: rays graze voxel borders
+        yaw, pitch = rng.uniform(-np.pi, np.pi), rng.uniform(-0.5, 0.5)
+        Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+        Ry = np.array([[np.cos(pitch), 0.0, np.sin(pitch)], [0.0, 1.0, 0.0], [-np.sin(pitch), 0.0, np.cos(pitch)]])
+        T = np.eye(4)
+        T[:3, :3] = Rz @ Ry @ R_WORLD_OPTICAL
+        T[:3, 3] = rng.uniform([-2.0, -2.0, 0.5], [2.0, 2.0, 1.5])
+        nodes.append((T, depth_cloud(depth, K, stride=2, max_range_m=4.0, voxel_m=0.05)))
+    return nodes
+
+
+def _diagonal_rays() -> list[tuple[np.ndarray, np.ndarray]]:
+    """Rays along x = y from an origin with x = y: the DDA's next border in x and in y tie at every step,
+    so the voxels freed depend on how the tie is broken (OctoMap steps y, then x)."""
+    t = np.linspace(0.3, 2.0, 40)
+    cloud = np.column_stack([t, t, np.zeros_like(t)])
+    T = np.eye(4)
+    T[:3, 3] = (0.5, 0.5, 1.0)
+    T2 = T.copy()
+    T2[:3, 3] = (-0.7, -0.7, 1.2)
+    return [(T, cloud), (T2, cloud), (T, -cloud)]
+
+
+@pytest.mark.parametrize("case, max_range_m", [(0, 4.0), (1, 4.0), (2, 1.5), ("diagonal", 4.0)])
+def test_compiled_assembly_gives_octomaps_own_tree(case, max_range_m):
+    """The compiled final assembly is OctoMap's map of the same insertions: the same ``.bt`` bytes as
+    pyoctomap's insertion + maximum likelihood, and the leaves it hands over are those of a tree walk."""
+    nodes = _diagonal_rays() if case == "diagonal" else _random_views(case)
+    config = MapConfig(max_range_m=max_range_m)
+    reference = OccupancyMap3D(config)
+    reference.rebuild(nodes)
+    reference.to_max_likelihood()
+    fast = OccupancyMap3D(config)
+    fast.insert_node(pose(5.0, 5.0, 1.0), nodes[0][1])  # cleared by the rebuild
+    assert fast.rebuild_max_likelihood(nodes) == reference.points_inserted
+    assert fast.tree.writeBinary() == reference.tree.writeBinary()
+    handed = fast.leaves()
+    fast._leaves_cache = None  # force the walk
+    walked = fast.leaves()
+    ia, ib = np.lexsort(handed[0].T), np.lexsort(walked[0].T)
+    np.testing.assert_allclose(handed[0][ia], walked[0][ib], atol=1e-5)
+    np.testing.assert_array_equal(handed[1][ia], walked[1][ib])
+    np.testing.assert_array_equal(handed[2][ia], walked[2][ib])
+    assert 0 < handed[2].sum() < len(handed[2])
+
+
+def test_compiled_assembly_falls_back_to_octomap_and_skips_non_finite_points(caplog):
+    nodes = _random_views(3, n=4)
+    bad = nodes[1][1].copy()
+    bad[::10] = np.nan
+    nodes[1] = (nodes[1][0], bad)
+    reference = OccupancyMap3D()
+    reference.rebuild(nodes)
+    reference.to_max_likelihood()
+    fast = OccupancyMap3D()
+    fast.rebuild_max_likelihood(nodes)
+    assert fast.points_skipped == reference.points_skipped == int(np.isnan(bad[:, 0]).sum()) > 0
+    assert fast.tree.writeBinary() == reference.tree.writeBinary()
+    small = OccupancyMap3D(MapConfig(assembly_max_voxels=1000))  # the box is far bigger: OctoMap inserts
+    with caplog.at_level("INFO"):
+        small.rebuild_max_likelihood(nodes)
+    assert "too big" in caplog.text
+    assert small.tree.writeBinary() == reference.tree.writeBinary()
+    empty = OccupancyMap3D()
+    empty.rebuild_max_likelihood([])
+    assert empty.tree.size() == 0 and len(empty.occupied_centres()) == 0
+
+
 def test_bt_round_trip_preserves_occupied_leaves(tmp_path):
     m = OccupancyMap3D()
     m.insert_cloud(wall_cloud(2.0), np.array([0.0, 0.0, 1.0]))

@@ -274,7 +274,7 @@ def _wfd_kernel() -> Callable[..., Any]:
             log.warning("numba is not installed: WFD runs in pure Python (slow on large grids)")
             _wfd_compiled, _backend = _wfd_python, "python"
         else:
-            _wfd_compiled, _backend = _build_wfd(numba.njit(nogil=True)), "numba"
+            _wfd_compiled, _backend = _build_wfd(numba.njit(nogil=True, cache=True)), "numba"
     assert _wfd_compiled is not None
     return _wfd_compiled
 

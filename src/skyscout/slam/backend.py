@@ -180,10 +180,16 @@ class SlamBackend:
         for nid, T in mem.poses().items():
             yield T, mem.peek(nid).cloud  # LTM nodes are read from SQLite without being retrieved
 
-    def rebuild_map(self) -> None:
-        """Re-assemble the OctoMap from every node's cloud at its current (optimised) pose (§4.1.5)."""
+    def rebuild_map(self, max_likelihood: bool = False) -> None:
+        """Re-assemble the OctoMap from every node's cloud at its current (optimised) pose (§4.1.5).
+
+        ``max_likelihood``: the final map, assembled in one compiled pass and left maximum-likelihood
+        (``OccupancyMap3D.rebuild_max_likelihood``)."""
         t0 = time.perf_counter()
-        self.map.rebuild(self.node_clouds())
+        if max_likelihood:
+            self.map.rebuild_max_likelihood(self.node_clouds())
+        else:
+            self.map.rebuild(self.node_clouds())
         self.stats.map_rebuild_ms.append(1e3 * (time.perf_counter() - t0))
         self._map_stale = False
         self._unmapped.clear()
@@ -191,15 +197,18 @@ class SlamBackend:
     def _insert_unmapped(self) -> None:
         """Ray-cast the clouds of the nodes not yet in the map, in node order, at their current poses."""
         mem = self.memory
-        for nid in self._unmapped:
-            if nid in mem:  # LTM nodes are read from SQLite without being retrieved
-                node = mem.peek(nid)
-                self.map.insert_node(node.T_world_camera, node.cloud)
+        nodes = (mem.peek(nid) for nid in self._unmapped if nid in mem)  # LTM nodes: read, not retrieved
+        self.map.insert_nodes((node.T_world_camera, node.cloud) for node in nodes)
         self._unmapped.clear()
 
     def finish(self) -> None:
-        """Bring the map up to date with the final poses (a rebuild only when poses changed since)."""
-        self.current_map()
+        """Bring the map up to date with the final poses (a rebuild only when poses changed since), as the
+        maximum-likelihood, pruned tree that map.bt stores: the voxel states are those of the log-odds map."""
+        if self._map_stale:
+            self.rebuild_map(max_likelihood=True)
+        else:
+            self.current_map()
+            self.map.to_max_likelihood()
 
     def current_map(self, rebuild: bool = True) -> OccupancyMap3D:
         """The OctoMap at the current (optimised) poses: re-assembled first if a loop closure moved them.

@@ -120,6 +120,9 @@ class MapConfig(_Block):
     # the floor (z = 0) stays out of the band.
     z_min_m: float = Field(0.25)
     z_max_m: float = Field(2.0)
+    # the final map's compiled assembly (slam.assembly) holds a dense box of 8 bytes per voxel; a bigger
+    # map (over 25 M voxels, 200 MB: e.g. 25 x 25 x 2 m at 5 cm) is inserted through OctoMap instead
+    assembly_max_voxels: int = Field(25_000_000, ge=0)
 
     @model_validator(mode="after")
     def _ordered(self) -> MapConfig:

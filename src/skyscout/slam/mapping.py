@@ -22,6 +22,7 @@ import enum
 import logging
 import math
 import os
+import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -159,6 +160,7 @@ class OccupancyMap3D:
         self.points_inserted = 0
         self.points_skipped = 0  # non-finite rows dropped by insert_cloud
         self._revision = 0  # bumped by every change of the tree: the key of the cached ``leaves()``
+        self._inner_stale = False  # lazy insertions since the last updateInnerOccupancy
         self._leaves_cache: tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
     def _new_tree(self, resolution_m: float) -> pyoctomap.OcTree:
@@ -178,13 +180,14 @@ class OccupancyMap3D:
 
     # --- building -------------------------------------------------------------------------------
 
-    def insert_cloud(self, points_world: np.ndarray, origin_world: np.ndarray) -> int:
+    def insert_cloud(self, points_world: np.ndarray, origin_world: np.ndarray, *, lazy: bool = False) -> int:
         """Integrate one cloud: (N, 3) world points seen from the sensor at (3,) ``origin_world``.
 
         OctoMap's ``insertPointCloud`` casts a ray from the origin to every point: the cells crossed are
         updated as free, the end cell as occupied; rays longer than ``max_range_m`` are cut there and
         clear free space only. Rows with NaN/inf are counted in ``points_skipped`` and dropped; an empty
-        cloud is a no-op. Returns the number of points inserted.
+        cloud is a no-op. ``lazy``: OctoMap's lazy evaluation, the leaves updated but the inner nodes and
+        pruning left for ``update_inner`` (what ``insert_nodes`` does). Returns the number of points inserted.
         """
         pts = _as_points(points_world, "points_world")
         origin = np.asarray(origin_world, dtype=np.float64).reshape(-1)
@@ -199,16 +202,49 @@ class OccupancyMap3D:
         if len(pts) == 0:
             log.debug("insert_cloud: empty cloud, nothing inserted")
             return 0
-        self.tree.insertPointCloud(np.ascontiguousarray(pts), origin, max_range=float(self.config.max_range_m))
+        self.tree.insertPointCloud(np.ascontiguousarray(pts), origin, max_range=float(self.config.max_range_m),
+                                   lazy_eval=lazy)
+        self._inner_stale |= lazy
         self._revision += 1
         self.clouds_inserted += 1
         self.points_inserted += len(pts)
         return len(pts)
 
-    def insert_node(self, T_world_camera: np.ndarray, cloud_camera: np.ndarray) -> int:
+    def insert_node(self, T_world_camera: np.ndarray, cloud_camera: np.ndarray, *, lazy: bool = False) -> int:
         """Integrate a node: (N, 3) camera-frame cloud placed by the 4x4 ``T_world_camera``."""
         T = _as_transform(T_world_camera)
-        return self.insert_cloud(transform_points(T, cloud_camera), T[:3, 3])
+        return self.insert_cloud(transform_points(T, cloud_camera), T[:3, 3], lazy=lazy)
+
+    def insert_nodes(self, nodes: Iterable[tuple[np.ndarray, np.ndarray]]) -> int:
+        """Integrate (``T_world_camera`` 4x4, (N, 3) camera cloud) pairs in order, then update the inner nodes once.
+
+        The leaves get exactly the values of one ``insert_node`` per node (tested). It is about twice as
+        fast: pyoctomap walks the whole tree after every eager insertion. The tree stays unpruned (about
+        twice the leaves) until ``to_max_likelihood``. Returns the number of points inserted.
+        """
+        n = sum(self.insert_node(T, cloud, lazy=True) for T, cloud in nodes)
+        self.update_inner()
+        return n
+
+    def update_inner(self) -> None:
+        """Bring the inner nodes up to date after lazy insertions (OctoMap's ``updateInnerOccupancy``)."""
+        if self._inner_stale:
+            self.tree.updateInnerOccupancy()
+            self._inner_stale = False
+
+    def to_max_likelihood(self) -> None:
+        """Set every node to its maximum-likelihood value and prune the tree, in place (what ``.bt`` stores).
+
+        Every voxel keeps its state, occupied, free or unknown (tested). The log-odds are lost, so later
+        insertions would weigh against clamped values: this is for the final map. Pruning halves the leaves
+        that ``leaves`` walks.
+        """
+        self.update_inner()
+        if self.tree.size() > 0:
+            # pyoctomap exposes toMaxLikelihood but not prune(); writeBinary does both in place (OctoMap's
+            # OcTree::writeBinary), so its bytes are discarded
+            self.tree.writeBinary()
+        self._revision += 1
 
     def insert_occupied(self, points_world: np.ndarray) -> int:
         """Record one hit in the voxel of each (N, 3) world point, without ray casting (no free space).
@@ -236,16 +272,62 @@ class OccupancyMap3D:
         """
         self.tree = self._new_tree(self.config.resolution_m)
         self._revision += 1
+        self._inner_stale = False
         self.clouds_inserted = self.points_inserted = self.points_skipped = 0
-        return sum(self.insert_node(T, cloud) for T, cloud in nodes)
+        return self.insert_nodes(nodes)
+
+    def rebuild_max_likelihood(self, nodes: Iterable[tuple[np.ndarray, np.ndarray]]) -> int:
+        """``rebuild`` then ``to_max_likelihood``, in one compiled pass (``skyscout.slam.assembly``).
+
+        The tree is the one OctoMap makes of the same insertions, byte for byte in ``.bt`` (tested), ~10x
+        faster. When the map's box would exceed ``assembly_max_voxels`` (8 bytes each), OctoMap inserts it.
+        Returns the number of points inserted."""
+        from skyscout.slam.assembly import SensorModel, assemble
+
+        nodes = [(_as_transform(T), _as_points(cloud, "cloud_camera")) for T, cloud in nodes]
+        t = self._new_tree(self.config.resolution_m)
+        model = SensorModel(t.getProbHitLog(), t.getProbMissLog(), t.getClampingThresMinLog(),
+                            t.getClampingThresMaxLog(), t.getOccupancyThresLog())
+        placed = [(T, transform_points(T, cloud)) for T, cloud in nodes]
+        finite = [np.all(np.isfinite(p), axis=1) for _, p in placed]
+        result = assemble(((T[:3, 3], p[f]) for (T, p), f in zip(placed, finite)), float(self.config.resolution_m),
+                          self.config.max_range_m, model, self.config.assembly_max_voxels)
+        if result is None:
+            log.info("map assembly: the box is too big for the compiled pass; inserting through OctoMap")
+            n = self.rebuild(nodes)
+            self.to_max_likelihood()
+            return n
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "map.bt"
+            path.write_bytes(result.bt)
+            tree = self._new_tree(self.config.resolution_m)
+            if not tree.readBinary(str(path)):
+                raise InputError("map assembly: OctoMap could not read the assembled tree")
+        self.tree = tree
+        self._revision += 1
+        self._inner_stale = False
+        self.clouds_inserted = sum(1 for f in finite if f.any())
+        self.points_inserted = int(sum(int(f.sum()) for f in finite))
+        self.points_skipped = int(sum(int((~f).sum()) for f in finite))
+        leaves = (result.centres, result.sizes, result.occupied)
+        for a in leaves:
+            a.flags.writeable = False
+        self._leaves_cache = (self._revision, leaves)  # the leaves without a walk of the tree
+        return self.points_inserted
 
     # --- files ----------------------------------------------------------------------------------
 
     def save_bt(self, path: str | Path) -> Path:
-        """Write the binary (maximum-likelihood) OctoMap ``.bt`` file (octovis / ROS octomap_server)."""
+        """Write the binary (maximum-likelihood) OctoMap ``.bt`` file (octovis / ROS octomap_server).
+
+        As OctoMap's ``writeBinary`` does, this turns the tree itself to maximum likelihood and prunes it
+        (``to_max_likelihood``)."""
         path = Path(path)
         tmp = path.with_name(f".{path.name}.tmp")
-        if not self.tree.writeBinary(str(tmp)):
+        self.update_inner()
+        ok = self.tree.writeBinary(str(tmp))
+        self._revision += 1
+        if not ok:
             raise InputError(f"cannot write OctoMap file {path}")
         os.replace(tmp, path)
         return path
