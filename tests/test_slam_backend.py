@@ -110,3 +110,10 @@ def test_map_assembled_on_request_is_the_tree_of_per_node_insertion() -> None:
     final_per, final_req = _voxels(per.current_map()), _voxels(req.current_map())
     assert req.map.clouds_inserted == per.map.clouds_inserted == per.stats.nodes
     assert final_req == final_per and len(final_req[0]) > 1000
+    # the final map: re-assembled by the compiled pass when poses moved (stale, as after an optimisation), or
+    # the tree made maximum likelihood in place; either way the same voxels and the same .bt bytes
+    req._map_stale = True
+    req.finish()
+    per.finish()
+    assert _voxels(req.map) == _voxels(per.map) == final_per
+    assert req.map.tree.writeBinary() == per.map.tree.writeBinary()

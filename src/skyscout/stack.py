@@ -258,9 +258,12 @@ class NavStack:
             return self.last_vff
 
     def finish(self) -> OccupancyMap3D:
-        """The final map (re-assembled from the optimised poses in full mode)."""
+        """The final map, maximum likelihood as map.bt stores it (re-assembled from the optimised poses in
+        full mode)."""
         if self.slam is not None:
             self.slam.finish()
+        else:
+            self._map.to_max_likelihood()
         return self.map3d
 
     def close(self) -> None:
