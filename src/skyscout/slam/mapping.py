@@ -279,9 +279,10 @@ class OccupancyMap3D:
     def rebuild_max_likelihood(self, nodes: Iterable[tuple[np.ndarray, np.ndarray]]) -> int:
         """``rebuild`` then ``to_max_likelihood``, in one compiled pass (``skyscout.slam.assembly``).
 
-        The tree is the one OctoMap makes of the same insertions, byte for byte in ``.bt`` (tested), ~10x
-        faster. When the map's box would exceed ``assembly_max_voxels`` (8 bytes each), OctoMap inserts it.
-        Returns the number of points inserted."""
+        The tree is the one OctoMap makes of the same insertions, byte for byte in ``.bt`` (tested), 5-8x
+        faster (docs/maps.md). Non-finite rows are counted in ``points_skipped`` and dropped, as in
+        ``insert_cloud``. When the map's box would exceed ``assembly_max_voxels`` (8 bytes each), OctoMap
+        inserts it. Returns the number of points inserted."""
         from skyscout.slam.assembly import SensorModel, assemble
 
         nodes = [(_as_transform(T), _as_points(cloud, "cloud_camera")) for T, cloud in nodes]
@@ -309,6 +310,9 @@ class OccupancyMap3D:
         self.clouds_inserted = sum(1 for f in finite if f.any())
         self.points_inserted = int(sum(int(f.sum()) for f in finite))
         self.points_skipped = int(sum(int((~f).sum()) for f in finite))
+        if self.points_skipped:
+            log.warning("map assembly: skipped %d non-finite of %d points", self.points_skipped,
+                        self.points_skipped + self.points_inserted)
         leaves = (result.centres, result.sizes, result.occupied)
         for a in leaves:
             a.flags.writeable = False
