@@ -98,7 +98,7 @@ def assemble(scans: Iterable[tuple[np.ndarray, np.ndarray]], resolution_m: float
     if not ok:
         return None
     known = np.flatnonzero(mark >= 0)
-    if len(known) == 0:  # empty clouds, or every ray within its origin's voxel
+    if len(known) == 0:  # nothing seen: empty (or all non-finite) clouds
         return _empty(resolution_m)
     state = np.where(log_odds[known] >= np.float32(model.occupied_log), _OCCUPIED, _FREE).astype(np.uint8)
     bx, by, bz = np.unravel_index(known >> 6, tuple(int(d) // 4 for d in dims))
