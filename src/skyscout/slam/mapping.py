@@ -286,7 +286,7 @@ class OccupancyMap3D:
         from skyscout.slam.assembly import SensorModel, assemble
 
         nodes = [(_as_transform(T), _as_points(cloud, "cloud_camera")) for T, cloud in nodes]
-        t = self._new_tree(self.config.resolution_m)
+        t = self.tree  # configured by _new_tree from self.config: OctoMap's own float32 log-odds
         model = SensorModel(t.getProbHitLog(), t.getProbMissLog(), t.getClampingThresMinLog(),
                             t.getClampingThresMaxLog(), t.getOccupancyThresLog())
         placed = [(T, transform_points(T, cloud)) for T, cloud in nodes]
