@@ -1,17 +1,15 @@
-"""MavlinkAutopilot against a fake ArduPilot written with pymavlink, over real loopback TCP and UDP sockets.
+"""MavlinkAutopilot against a fake ArduPilot (``ardupilot_fake``) over real loopback TCP and UDP sockets.
 
-The fake behaves as ArduPilot Copter is documented to on external navigation: its EKF follows the vision
-poses it accepts (ODOMETRY only in MAV_FRAME_LOCAL_FRD / MAV_FRAME_BODY_FRD, others dropped silently; the
-VISO_POS lever arm removed), it refuses to arm before an EKF origin ("AHRS: waiting for home") and before its
-pre-arm checks pass (which happens ``prearm_delay_s`` after the EKF is healthy; ~17 s on a real vehicle), it
-flies a kinematic vehicle in GUIDED, and it lands by itself when vision stops for ``vision_timeout_s``
-(about 7 s on ArduPilot; short here so the test is fast). It is not ArduPilot: SITL is not available here.
+The fake behaves as real ArduCopter SITL was observed to (silent until streams are requested, the origin
+echoed only when it is set, EKF flags after seconds of poses, pre-arm later still, failsafe LAND after vision
+stops, a height that survives a vision loss only with a baro or rangefinder height source); its delays are
+short here so the tests are fast.
 """
 
 from __future__ import annotations
 
+import json
 import math
-import os
 import socket
 import threading
 import time
@@ -19,9 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
+from ardupilot_fake import GUIDED, FakeArduPilot, m
+from ardupilot_fake import wait_for as _wait
 
 from skyscout.autopilot.base import Autopilot, FlightMode  # noqa: E402
 from skyscout.autopilot.mavlink import (  # noqa: E402
@@ -44,344 +41,6 @@ from skyscout.geometry import euler_to_matrix, make_T, quat_wxyz_to_matrix  # no
 from skyscout.hardware_config import MavlinkConfig  # noqa: E402
 from skyscout.messages import PoseEstimate, RangeStatus  # noqa: E402
 
-m = mavlink2
-GUIDED, LAND, RTL, STABILIZE = 4, 9, 6, 0
-
-
-def _wait(pred, timeout_s: float = 5.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.01)
-
-
-class FakeArduPilot:
-    """A pymavlink ArduPilot Copter stand-in on 127.0.0.1 (TCP server, or UDP answering its last peer)."""
-
-    def __init__(self, transport: str = "tcp", *, prearm_delay_s: float = 0.4, vision_timeout_s: float = 0.6,
-                 signing_key: bytes | None = None, speed_m_s: float = 2.0, refuse_takeoff: bool = False) -> None:
-        self.transport = transport
-        self.refuse_takeoff = refuse_takeoff
-        self.prearm_delay_s, self.vision_timeout_s, self.speed = prearm_delay_s, vision_timeout_s, speed_m_s
-        self.mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-        self.mav.robust_parsing = True
-        if signing_key is not None:
-            self.mav.signing.secret_key = signing_key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.link_id = 0
-            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
-            self.mav.signing.allow_unsigned_callback = lambda _m, _id: False
-        self.lock = threading.RLock()
-        self.t0 = time.monotonic()
-        # vehicle
-        self.true_ned = np.zeros(3)
-        self.true_vel_ned = np.zeros(3)
-        self.true_yaw_ned = math.radians(90.0)  # facing east = ENU yaw 0
-        self.ekf_ned = np.full(3, np.nan)
-        self.ekf_q = np.array([1.0, 0, 0, 0])
-        self.target_ned: np.ndarray | None = None
-        self.target_yaw: float | None = None
-        self.mode, self.armed, self.origin = STABILIZE, False, False
-        self.last_vision: float | None = None
-        self.ekf_healthy_since: float | None = None
-        self.params: dict[str, float] = {"VISO_TYPE": 0.0, "EK3_SRC1_POSXY": 3.0, "EK3_SRC1_VELXY": 3.0,
-                                         "EK3_SRC1_POSZ": 1.0, "EK3_SRC1_VELZ": 3.0, "EK3_SRC1_YAW": 1.0,
-                                         "GPS1_TYPE": 1.0, "VISO_POS_X": 0.0, "VISO_POS_Y": 0.0, "VISO_POS_Z": 0.0,
-                                         "AHRS_EKF_TYPE": 3.0, "EK3_ENABLE": 1.0, "EK2_ENABLE": 0.0,
-                                         "COMPASS_USE": 1.0, "ARMING_CHECK": 1.0}
-        # what it saw
-        self.odometry: list[tuple[float, object]] = []  # (monotonic arrival, message) accepted
-        self.vpe: list[object] = []
-        self.dropped_odometry = 0
-        self.commands: list[tuple[int, int]] = []  # (command, result)
-        self.position_targets: list[object] = []
-        self.received_types: list[str] = []
-        self.bad_signature = 0
-        self.texts: list[str] = []
-        # sockets
-        self._stop = threading.Event()
-        self._peer = None
-        self._client: socket.socket | None = None
-        self._down_until = 0.0
-        if transport == "tcp":
-            self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self._server.bind(("127.0.0.1", 0))
-            self._server.listen(1)
-            self._server.settimeout(0.02)
-        else:
-            self._server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self._server.bind(("127.0.0.1", 0))
-            self._server.settimeout(0.02)
-        self.port = self._server.getsockname()[1]
-        self.url = f"{'tcp' if transport == 'tcp' else 'udpout'}:127.0.0.1:{self.port}"
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-        self._thread.start()
-
-    # --- test controls ------------------------------------------------------------------------------
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-        for s in (self._client, self._server):
-            if s is not None:
-                s.close()
-
-    def drop_link(self, down_s: float) -> None:
-        """A reboot: the TCP connection closes and nobody answers for ``down_s``."""
-        with self.lock:
-            if self._client is not None:
-                self._client.close()
-                self._client = None
-            self._down_until = time.monotonic() + down_s
-
-    def true_pose_enu(self, t: float, reset_counter: int = 0) -> PoseEstimate:
-        """What a perfect camera at VISO_POS would report: the body pose in ENU/FLU."""
-        with self.lock:
-            T_ned_frd = make_T(euler_to_matrix(0.0, 0.0, self.true_yaw_ned), self.true_ned)
-        return PoseEstimate(t, T_enu_flu_of(T_ned_frd), 0.9, reset_counter)
-
-    def odometry_rate_hz(self, window_s: float = 1.0) -> float:
-        with self.lock:
-            times = [a for a, _ in self.odometry]
-        recent = [a for a in times if a >= times[-1] - window_s]
-        return (len(recent) - 1) / (recent[-1] - recent[0])
-
-    # --- wire -------------------------------------------------------------------------------------
-    def _send(self, msg) -> None:
-        with self.lock:
-            buf = msg.pack(self.mav)
-            try:
-                if self.transport == "tcp" and self._client is not None:
-                    self._client.sendall(buf)
-                elif self.transport == "udp" and self._peer is not None:
-                    self._server.sendto(buf, self._peer)
-            except OSError:
-                pass
-
-    def _text(self, severity: int, text: str) -> None:
-        self.texts.append(text)
-        self._send(self.mav.statustext_encode(severity, text.encode()))
-
-    def _receive(self) -> bytes:
-        now = time.monotonic()
-        if now < self._down_until:
-            if self.transport == "tcp":
-                try:  # refuse: accept and close at once, like a port nobody serves
-                    c, _ = self._server.accept()
-                    c.close()
-                except OSError:
-                    pass
-            time.sleep(0.01)
-            return b""
-        try:
-            if self.transport == "tcp":
-                if self._client is None:
-                    c, _ = self._server.accept()
-                    c.settimeout(0.02)
-                    with self.lock:
-                        self._client = c
-                    return b""
-                data = self._client.recv(4096)
-                if not data:
-                    with self.lock:
-                        self._client.close()
-                        self._client = None
-                return data
-            data, self._peer = self._server.recvfrom(65536)
-            return data
-        except (TimeoutError, socket.timeout, BlockingIOError):
-            return b""
-        except OSError:
-            return b""
-
-    def _loop(self) -> None:
-        last_tick = time.monotonic()
-        next_hb = next_stream = 0.0
-        while not self._stop.is_set():
-            data = self._receive()
-            if data:
-                try:
-                    msgs = self.mav.parse_buffer(data) or []
-                except mavlink2.MAVError:
-                    self.bad_signature += 1
-                    msgs = []
-                for msg in msgs:
-                    if msg.get_type() == "BAD_DATA":
-                        if "signature" in str(getattr(msg, "reason", "")).lower():
-                            self.bad_signature += 1
-                        continue
-                    with self.lock:
-                        self._handle(msg)
-            now = time.monotonic()
-            with self.lock:
-                self._physics(now - last_tick, now)
-            last_tick = now
-            if now >= next_hb:
-                next_hb = now + 0.1
-                self._send(self.mav.heartbeat_encode(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                                     m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                                                     | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0),
-                                                     self.mode, m.MAV_STATE_ACTIVE if self.armed
-                                                     else m.MAV_STATE_STANDBY))
-            if now >= next_stream:
-                next_stream = now + 0.05
-                self._stream(now)
-
-    # --- ArduPilot-like behaviour -----------------------------------------------------------------
-    def _vision_fresh(self, now: float) -> bool:
-        return self.last_vision is not None and now - self.last_vision < 0.3
-
-    def _ekf_flags(self, now: float) -> int:
-        if not self._vision_fresh(now):
-            return m.EKF_ATTITUDE | m.EKF_CONST_POS_MODE
-        flags = (m.EKF_ATTITUDE | m.EKF_VELOCITY_HORIZ | m.EKF_VELOCITY_VERT | m.EKF_POS_HORIZ_REL
-                 | m.EKF_POS_VERT_ABS)
-        return flags | (m.EKF_POS_HORIZ_ABS if self.origin else 0)
-
-    def _prearm_ok(self, now: float) -> bool:
-        return (self.origin and self.ekf_healthy_since is not None
-                and now - self.ekf_healthy_since >= self.prearm_delay_s)
-
-    def _stream(self, now: float) -> None:
-        flags = self._ekf_flags(now)
-        health = m.MAV_SYS_STATUS_PREARM_CHECK if self._prearm_ok(now) else 0
-        self._send(self.mav.sys_status_encode(m.MAV_SYS_STATUS_PREARM_CHECK, m.MAV_SYS_STATUS_PREARM_CHECK, health,
-                                              0, 12000, 0, 100, 0, 0, 0, 0, 0, 0))
-        self._send(self.mav.ekf_status_report_encode(flags, 0.1, 0.1, 0.1, 0, 0))
-        boot_ms = int(1e3 * (now - self.t0))
-        if np.all(np.isfinite(self.ekf_ned)):
-            p = self.ekf_ned
-            v = self.true_vel_ned
-            self._send(self.mav.local_position_ned_encode(boot_ms, p[0], p[1], p[2], v[0], v[1], v[2]))
-            yaw = math.atan2(quat_wxyz_to_matrix(self.ekf_q)[1, 0], quat_wxyz_to_matrix(self.ekf_q)[0, 0])
-            self._send(self.mav.attitude_encode(boot_ms, 0, 0, yaw, 0, 0, 0))
-        height_cm = int(round(100 * max(0.0, -self.true_ned[2])))
-        self._send(self.mav.distance_sensor_encode(boot_ms, 4, 400, max(height_cm, 5), 0, 0,
-                                                   m.MAV_SENSOR_ROTATION_PITCH_270, 0))
-        if self.origin:
-            self._send(self.mav.gps_global_origin_encode(514779000, -15000, 0))
-
-    def _physics(self, dt: float, now: float) -> None:
-        fresh = self._vision_fresh(now)
-        if fresh and self.origin and self.ekf_healthy_since is None:
-            self.ekf_healthy_since = now
-        if not fresh:
-            self.ekf_healthy_since = None
-        flying = self.armed and self.true_ned[2] < -0.05
-        if flying and self.mode not in (LAND,) and self.last_vision is not None \
-                and now - self.last_vision > self.vision_timeout_s:
-            self.mode = LAND  # ArduPilot's EKF failsafe: land
-            self._text(m.MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND Mode")
-        if not self.armed:
-            return
-        if self.mode == LAND:
-            self.target_ned = np.array([self.true_ned[0], self.true_ned[1], 0.0])
-        elif self.mode == RTL and self.target_ned is not None:
-            self.target_ned = np.array([0.0, 0.0, self.true_ned[2]])
-            if np.linalg.norm(self.true_ned[:2]) < 0.05:
-                self.mode = LAND
-        self.true_vel_ned = np.zeros(3)
-        if self.target_ned is not None:
-            d = self.target_ned - self.true_ned
-            step = min(np.linalg.norm(d), self.speed * dt)
-            if step > 0 and dt > 0:
-                self.true_ned = self.true_ned + d / np.linalg.norm(d) * step
-                self.true_vel_ned = d / np.linalg.norm(d) * step / dt
-        if self.target_yaw is not None and self.mode == GUIDED:
-            e = (self.target_yaw - self.true_yaw_ned + math.pi) % (2 * math.pi) - math.pi
-            self.true_yaw_ned += float(np.clip(e, -3.0 * dt, 3.0 * dt))
-        if self.mode == LAND and self.true_ned[2] >= -1e-3:
-            self.true_ned[2] = 0.0
-            self.armed = False
-            self.target_ned = None
-            self._text(m.MAV_SEVERITY_INFO, "Disarming motors")
-
-    def _ack(self, command: int, result: int) -> None:
-        self.commands.append((command, result))
-        self._send(self.mav.command_ack_encode(command, result))
-
-    def _handle(self, msg) -> None:
-        kind = msg.get_type()
-        self.received_types.append(kind)
-        now = time.monotonic()
-        if kind == "ODOMETRY":
-            if msg.frame_id != m.MAV_FRAME_LOCAL_FRD or msg.child_frame_id != m.MAV_FRAME_BODY_FRD:
-                self.dropped_odometry += 1  # ArduPilot drops these silently
-                return
-            self.odometry.append((now, msg))
-            self._vision(now, np.array([msg.x, msg.y, msg.z]), np.array(msg.q))
-        elif kind == "VISION_POSITION_ESTIMATE":
-            self.vpe.append(msg)
-            q = np.array([1.0, 0, 0, 0])
-            R = euler_to_matrix(msg.roll, msg.pitch, msg.yaw)
-            from skyscout.geometry import matrix_to_quat_wxyz
-
-            q = matrix_to_quat_wxyz(R)
-            self._vision(now, np.array([msg.x, msg.y, msg.z]), q)
-        elif kind == "SET_GPS_GLOBAL_ORIGIN":
-            self.origin = True
-            self._send(self.mav.gps_global_origin_encode(msg.latitude, msg.longitude, msg.altitude))
-        elif kind == "COMMAND_LONG":
-            self._command(msg, now)
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-            if self.mode == GUIDED and self.armed and msg.coordinate_frame == m.MAV_FRAME_LOCAL_NED:
-                self.position_targets.append(msg)
-                self.target_ned = np.array([msg.x, msg.y, msg.z])
-                if not msg.type_mask & m.POSITION_TARGET_TYPEMASK_YAW_IGNORE:
-                    self.target_yaw = msg.yaw
-        elif kind == "PARAM_REQUEST_READ":
-            name = msg.param_id.rstrip("\x00")
-            if name in self.params:
-                self._param_value(name)
-        elif kind == "PARAM_SET":
-            name = msg.param_id.rstrip("\x00")
-            if name in self.params:
-                self.params[name] = float(msg.param_value)
-                self._param_value(name)
-
-    def _param_value(self, name: str) -> None:
-        names = sorted(self.params)
-        self._send(self.mav.param_value_encode(name.encode(), self.params[name], m.MAV_PARAM_TYPE_REAL32,
-                                               len(names), names.index(name)))
-
-    def _vision(self, now: float, p_sensor_ned: np.ndarray, q: np.ndarray) -> None:
-        R = quat_wxyz_to_matrix(q)
-        off = np.array([self.params["VISO_POS_X"], self.params["VISO_POS_Y"], self.params["VISO_POS_Z"]])
-        self.ekf_ned = p_sensor_ned - R @ off  # the lever arm, removed as ArduPilot does with VISO_POS_*
-        self.ekf_q = q
-        self.last_vision = now
-
-    def _command(self, msg, now: float) -> None:
-        c = msg.command
-        if c == m.MAV_CMD_DO_SET_MODE:
-            self.mode = int(msg.param2)
-            self._ack(c, m.MAV_RESULT_ACCEPTED)
-        elif c == m.MAV_CMD_COMPONENT_ARM_DISARM:
-            if msg.param1 == 1.0:
-                if not self.origin:
-                    self._ack(c, m.MAV_RESULT_FAILED)
-                    self._text(m.MAV_SEVERITY_CRITICAL, "PreArm: AHRS: waiting for home")
-                elif not self._prearm_ok(now):
-                    self._ack(c, m.MAV_RESULT_FAILED)
-                    self._text(m.MAV_SEVERITY_CRITICAL, "PreArm: Accels inconsistent")
-                else:
-                    self.armed = True
-                    self._ack(c, m.MAV_RESULT_ACCEPTED)
-            else:
-                self.armed = False
-                self._ack(c, m.MAV_RESULT_ACCEPTED)
-        elif c == m.MAV_CMD_NAV_TAKEOFF:
-            if self.refuse_takeoff:
-                self._ack(c, m.MAV_RESULT_FAILED)
-                self._text(m.MAV_SEVERITY_WARNING, "Takeoff: throttle too low")
-            elif self.armed and self.mode == GUIDED:
-                self.target_ned = np.array([self.true_ned[0], self.true_ned[1], self.true_ned[2] - msg.param7])
-                self._ack(c, m.MAV_RESULT_ACCEPTED)
-            else:
-                self._ack(c, m.MAV_RESULT_FAILED)
-        else:
-            self._ack(c, m.MAV_RESULT_UNSUPPORTED)
 
 
 class Camera:
@@ -497,7 +156,10 @@ def test_ardupilot_parameters_follow_message_and_offset() -> None:
     vpe = {p.name: p.value for p in ardupilot_parameters("VISION_POSITION_ESTIMATE", (0.0, 0.0, 0.0))}
     assert odo["EK3_SRC1_POSXY"].value == 6 and odo["EK3_SRC1_YAW"].value == 6 and odo["GPS1_TYPE"].value == 0
     assert odo["EK3_SRC1_VELXY"].value == 6 and vpe["EK3_SRC1_VELXY"] == 0
-    assert odo["EK3_SRC1_POSZ"].value == 6
+    assert odo["EK3_SRC1_POSZ"].value == 1  # the barometer: a height source that survives a vision loss
+    assert odo["FS_EKF_ACTION"].value == 1  # the EKF failsafe lands
+    ez = {p.name: p.value for p in ardupilot_parameters("ODOMETRY", (0, 0, 0), "external_nav")}
+    assert ez["EK3_SRC1_POSZ"] == 6
     assert (odo["VISO_POS_X"].value, odo["VISO_POS_Y"].value, odo["VISO_POS_Z"].value) == (0.10, -0.02, 0.03)
     assert odo["VISO_TYPE"].value == 1 and odo["VISO_TYPE"].reboot
     rz = {p.name: p.value for p in ardupilot_parameters("ODOMETRY", (0, 0, 0), "rangefinder")}
@@ -693,3 +355,157 @@ def test_nobody_there_is_an_actionable_autopilot_error() -> None:
         port = s.getsockname()[1]
     with pytest.raises(AutopilotError, match="no HEARTBEAT.*SERIALn_PROTOCOL"):
         MavlinkAutopilot(_config(f"tcp:127.0.0.1:{port}", connect_timeout_s=0.5))
+
+
+# --- ArduPilot as it really behaves (observed on ArduCopter SITL) ------------------------------------------
+
+
+def test_a_silent_vehicle_streams_telemetry_once_skyscout_asks(fake: FakeArduPilot) -> None:
+    assert fake.intervals == {}  # SRn_* = 0: nothing but HEARTBEAT until asked
+    with MavlinkAutopilot(_config(fake.url)) as ap:
+        _wait(lambda: not ap.telemetry_missing(), 3.0, "the requested telemetry")
+        assert set(fake.intervals) >= {"SYS_STATUS", "EKF_STATUS_REPORT", "LOCAL_POSITION_NED", "ATTITUDE"}
+        assert fake.intervals["LOCAL_POSITION_NED"] == pytest.approx(1 / 20.0)
+        assert "REQUEST_DATA_STREAM" not in fake.received_types  # SET_MESSAGE_INTERVAL was enough
+        assert ap.stats.telemetry_requests == 1
+
+
+def test_older_firmware_gets_its_streams_through_request_data_stream() -> None:
+    fake = FakeArduPilot("tcp", refuse_message_interval=True)
+    try:
+        with MavlinkAutopilot(_config(fake.url, telemetry_timeout_s=0.3)) as ap:
+            _wait(lambda: not ap.telemetry_missing(), 3.0, "telemetry through REQUEST_DATA_STREAM")
+            assert "REQUEST_DATA_STREAM" in fake.received_types
+    finally:
+        fake.close()
+
+
+def test_readiness_names_missing_telemetry_as_the_cause_not_the_ekf() -> None:
+    fake = FakeArduPilot("tcp", mute=True)  # heartbeats, but it ignores every request
+    try:
+        with MavlinkAutopilot(_config(fake.url, telemetry_timeout_s=0.2)) as ap:
+            _wait(lambda: ap.stats.telemetry_requests >= 2, 3.0, "a second round of requests")
+            r = ap.readiness()
+            assert not r.ready and "no telemetry" in r.reason and "EKF_STATUS_REPORT" in r.reason
+            assert "SYS_STATUS" in r.reason and "REQUEST_DATA_STREAM" in r.reason
+            with pytest.raises(AutopilotError, match="not ready to arm.*no telemetry"):
+                ap.wait_ready(timeout_s=0.3)
+    finally:
+        fake.close()
+
+
+def test_a_second_session_on_the_same_boot_accepts_the_origin_already_set(fake: FakeArduPilot) -> None:
+    with MavlinkAutopilot(_config(fake.url)) as first:
+        first.set_origin()
+    assert fake.origin and fake.origin_sets == 1
+    with MavlinkAutopilot(_config(fake.url, origin_lat_deg=10.0, origin_timeout_s=2.0)) as second:
+        second.set_origin()  # the fake ignores SET_GPS_GLOBAL_ORIGIN now; asking for the origin finds it
+        assert second.readiness().origin and second.origin_llh[0] == pytest.approx(51.4779)
+    assert fake.origin_sets == 1 and "COMMAND_LONG" in fake.received_types
+
+
+def test_after_a_reboot_streams_and_origin_are_asked_for_again(fake: FakeArduPilot, ap: MavlinkAutopilot) -> None:
+    cam = Camera(fake, ap)
+    try:
+        ap.prepare()
+        assert ap.readiness().ready
+        fake.reboot(down_s=0.8)  # drops the TCP link; the vehicle forgets its streams and its origin
+        _wait(lambda: not ap.link_up, 3.0, "link loss")
+        _wait(lambda: ap.link_up, 5.0, "reconnection")
+        _wait(lambda: ap.readiness().ready, 5.0, "ready again without a new set_origin()")
+        assert fake.origin and fake.origin_sets == 2 and "LOCAL_POSITION_NED" in fake.intervals
+    finally:
+        cam.close()
+
+
+def _hover_then_lose_vision(fake: FakeArduPilot, ap: MavlinkAutopilot, cam: Camera) -> None:
+    ap.prepare()
+    ap.arm()
+    ap.takeoff(1.0)
+    _wait(ap.at_target, 5.0, "take-off")
+    fake.reset_peak()
+    cam.running.clear()  # the camera (or the whole companion's SLAM) stops
+
+
+def test_vision_loss_in_hover_lands_without_climbing_on_the_default_height_source(fake: FakeArduPilot) -> None:
+    for p in ardupilot_parameters("ODOMETRY", (0.10, 0.0, -0.02)):  # what autopilot-setup --apply writes
+        fake.params[p.name] = p.value
+    with MavlinkAutopilot(_config(fake.url)) as ap:
+        cam = Camera(fake, ap)
+        try:
+            _hover_then_lose_vision(fake, ap, cam)
+            _wait(lambda: not ap.armed, 8.0, "the failsafe landing")
+        finally:
+            cam.close()
+        assert fake.peak_altitude_m <= 1.0 + 0.5 and fake.true_ned[2] == 0.0
+        assert ap.stats.ekf_failsafes == 1 and ap.stats.vision_losses == 1
+        assert np.linalg.norm(fake.true_ned[:2]) > 0.1  # it drifted while landing, as ArduPilot does
+
+
+def test_vision_as_the_only_height_source_climbs_away_after_a_vision_loss(fake: FakeArduPilot) -> None:
+    """The hazard that made the barometer the default (seen on SITL): EK3_SRC1_POSZ=6 loses its height
+    reference with the poses, and LAND climbs. The fake reproduces it; skyscout warns when asked for it."""
+    for p in ardupilot_parameters("ODOMETRY", (0.10, 0.0, -0.02), "external_nav"):
+        fake.params[p.name] = p.value
+    with MavlinkAutopilot(_config(fake.url)) as ap:
+        cam = Camera(fake, ap)
+        try:
+            _hover_then_lose_vision(fake, ap, cam)
+            time.sleep(4.0)
+            assert fake.mode == 9 and ap.armed  # LAND, and still in the air
+            assert fake.peak_altitude_m > 1.5
+        finally:
+            cam.close()
+            with fake.lock:
+                fake.armed = False
+
+
+def test_targets_are_shifted_by_the_baro_drift_so_the_vehicle_flies_at_skyscouts_height(fake: FakeArduPilot,
+                                                                                       ap: MavlinkAutopilot) -> None:
+    fake.params.update(EK3_SRC1_POSZ=1.0)
+    fake.baro_offset_m = 0.3  # the EKF's (baro) height reads 0.3 m low
+    cam = Camera(fake, ap)
+    try:
+        ap.prepare()
+        ap.arm()
+        ap.takeoff(1.0)
+        _wait(ap.at_target, 5.0, "take-off")
+        ap.goto(np.array([0.5, 0.0, 1.2]), 0.0)
+        _wait(lambda: ap.at_target(0.03), 5.0, "the target")
+        assert ap.height_offset_m() == pytest.approx(-0.3, abs=0.02)
+        assert -fake.true_ned[2] == pytest.approx(1.2, abs=0.05)  # the true height, not 1.2 on the baro
+    finally:
+        cam.close()
+
+
+def test_takeoff_ends_in_guided_once_the_altitude_is_reached(fake: FakeArduPilot, ap: MavlinkAutopilot) -> None:
+    cam = Camera(fake, ap)
+    try:
+        ap.prepare()
+        ap.arm()
+        ap.takeoff(0.8)
+        assert ap.state().mode == FlightMode.TAKEOFF
+        _wait(lambda: ap.state().mode == FlightMode.GUIDED, 5.0, "GUIDED after the climb")
+        assert -fake.true_ned[2] == pytest.approx(0.8, abs=0.15)
+    finally:
+        cam.close()
+
+
+def test_repeated_statustexts_are_logged_once_and_counted(fake: FakeArduPilot) -> None:
+    fake.field_elevation_period_s = 0.05  # ArduPilot: "Field Elevation Set: 0m" once a second at altitude 0
+    with MavlinkAutopilot(_config(fake.url, statustext_repeat_s=60.0)) as ap:
+        ap.set_origin()
+        _wait(lambda: ap.stats.statustexts >= 10, 3.0, "ten texts")
+        texts = [e.detail for e in ap.event_log if e.kind == "statustext"]
+    assert texts.count("Field Elevation Set: 0m") == 1
+    assert ap.stats.statustexts_repeated >= 9
+
+
+def test_autopilot_setup_refuses_a_rangefinder_height_without_a_rangefinder(fake: FakeArduPilot) -> None:
+    from skyscout.autopilot.mavlink_setup import run_autopilot_setup
+
+    with pytest.raises(AutopilotError, match="RNGFND1_TYPE"):
+        run_autopilot_setup(_config(fake.url, position_source_z="rangefinder"), apply=True)
+    out = run_autopilot_setup(_config(fake.url, position_source_z="external_nav"))
+    assert out["warnings"] and "no height reference" in out["warnings"][0]
+    assert json.dumps(out)

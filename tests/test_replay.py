@@ -208,7 +208,7 @@ def test_realsense_frame_conversion() -> None:
 
 def test_fly_replay_source_against_the_fake_autopilot(sim_bag, tmp_path: Path) -> None:
     """``skyscout fly --source replay:BAG --mission hover`` end to end against the fake ArduPilot."""
-    from test_mavlink import FakeArduPilot
+    from ardupilot_fake import FakeArduPilot
 
     from skyscout.tools.fly_live import run_fly_live
 
@@ -237,7 +237,7 @@ def test_fly_replay_source_against_the_fake_autopilot(sim_bag, tmp_path: Path) -
 
 
 def test_fly_cli_explore_mission_over_replay(sim_bag, tmp_path: Path) -> None:
-    from test_mavlink import FakeArduPilot
+    from ardupilot_fake import FakeArduPilot
 
     from skyscout.cli import app
 
@@ -273,7 +273,7 @@ def test_fly_cli_rejects_unknown_sources_and_missions(tmp_path: Path) -> None:
 def test_fly_stops_the_mission_and_lands_when_the_vehicle_refuses(sim_bag, tmp_path: Path) -> None:
     """The vehicle refuses the take-off after arming: the runner records the refusal (with the vehicle's
     reason), lands and reports instead of crashing out."""
-    from test_mavlink import FakeArduPilot
+    from ardupilot_fake import FakeArduPilot
 
     from skyscout.tools.fly_live import run_fly_live
 
@@ -287,6 +287,33 @@ def test_fly_stops_the_mission_and_lands_when_the_vehicle_refuses(sim_bag, tmp_p
         assert "mission_error" in (Path(result["run_dir"]) / "events.jsonl").read_text()
     finally:
         fake.close()
+
+
+def test_a_fly_that_fails_still_writes_its_estimate_events_and_summary(sim_bag, tmp_path: Path) -> None:
+    """The vehicle never passes its pre-arm checks: ``fly`` raises the readiness error, and the run folder
+    still holds the poses it sent, the autopilot's events and a summary naming the error."""
+    from ardupilot_fake import FakeArduPilot
+
+    from skyscout.errors import AutopilotError
+    from skyscout.tools.fly_live import run_fly_live
+
+    fake = FakeArduPilot("tcp", prearm_delay_s=1e6)
+    try:
+        settings = _settings(tmp_path, f"hardware.mavlink.connection={fake.url}",
+                             "hardware.mavlink.ready_timeout_s=1.5", "hardware.fly.replay_speed=1.0",
+                             "hardware.fly.max_pose_age_s=2")
+        with pytest.raises(AutopilotError, match="not ready to arm.*pre-arm"):
+            run_fly_live(settings, f"replay:{sim_bag[0]}", "hover")
+    finally:
+        fake.close()
+    run_dir = (tmp_path / "runs" / "latest").resolve()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert "not ready to arm" in summary["error"] and not summary["ready"] and not summary["armed_ever"]
+    assert summary["poses_sent"] > 10
+    assert len((run_dir / "estimate.tum").read_text().splitlines()) >= summary["poses_sent"] - 2
+    events = [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+    kinds = [e["event"] for e in events]
+    assert "error" in kinds and "link_up" in kinds
 
 
 def test_pose_relay_sends_fresh_states_only() -> None:

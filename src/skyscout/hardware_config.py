@@ -38,7 +38,10 @@ class MavlinkConfig(_Block):
     connect_timeout_s: float = Field(10.0, gt=0.0)  # first HEARTBEAT
     command_timeout_s: float = Field(3.0, gt=0.0)  # COMMAND_ACK, mode change, PARAM_VALUE
     ready_timeout_s: float = Field(60.0, gt=0.0)  # EKF flags + pre-arm (ArduPilot: ~17 s after the EKF)
-    origin_timeout_s: float = Field(10.0, gt=0.0)  # GPS_GLOBAL_ORIGIN echo after SET_GPS_GLOBAL_ORIGIN
+    origin_timeout_s: float = Field(10.0, gt=0.0)  # GPS_GLOBAL_ORIGIN after REQUEST_MESSAGE / SET_GPS_GLOBAL_ORIGIN
+    # a requested telemetry message (SYS_STATUS, EKF_STATUS_REPORT, ...) silent this long is requested again
+    telemetry_timeout_s: float = Field(2.0, gt=0.0)
+    statustext_repeat_s: float = Field(60.0, ge=0.0)  # the same STATUSTEXT within this: counted, not logged again
     land_timeout_s: float = Field(60.0, gt=0.0)
     vision_loss_s: float = Field(0.5, gt=0.0)  # no pose sent for this long while armed: vision lost (logged)
     # EKF origin (any fixed point will do indoors; ArduPilot needs one to arm: "AHRS: waiting for home")
@@ -50,7 +53,9 @@ class MavlinkConfig(_Block):
     signing_key_path: Path | None = None  # 32-byte key (or a passphrase, SHA-256 hashed); None: no signing
     allow_unsigned: bool = False  # with a key: accept unsigned incoming messages too
     allow_all_interfaces: bool = False
-    position_source_z: Literal["external_nav", "rangefinder", "baro"] = "external_nav"  # EK3_SRC1_POSZ
+    # EK3_SRC1_POSZ: the barometer by default, a height source that survives a vision loss (docs/hardware.md);
+    # "external_nav" leaves the EKF without height when the poses stop (a measured fly-away on ArduPilot SITL)
+    position_source_z: Literal["baro", "rangefinder", "external_nav"] = "baro"
     waypoint_radius_m: float = Field(0.15, gt=0.0)
 
 

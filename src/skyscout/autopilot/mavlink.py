@@ -69,6 +69,20 @@ POSITION_YAW_MASK = (mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGE
                      | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
                      | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 _NAN_COV21 = [math.nan] + [0.0] * 20  # MAVLink: NaN in the first element = covariance unknown
+#: Telemetry skyscout reads, at what rate (Hz). ArduPilot sends none of it until asked: its SRn_* stream rates
+#: default to 0 (only HEARTBEAT, STATUSTEXT, PARAM_VALUE and TIMESYNC arrive), so every link-up requests these.
+TELEMETRY_HZ: dict[str, float] = {"SYS_STATUS": 2.0, "EKF_STATUS_REPORT": 4.0, "LOCAL_POSITION_NED": 20.0,
+                                  "ATTITUDE": 20.0, "DISTANCE_SENSOR": 20.0}
+#: what is asked for again until it arrives (DISTANCE_SENSOR exists only with a rangefinder: asked for once)
+TELEMETRY_REPEATED = ("SYS_STATUS", "EKF_STATUS_REPORT", "LOCAL_POSITION_NED", "ATTITUDE")
+#: what every ArduPilot sends once asked (LOCAL_POSITION_NED only once the EKF has a position)
+TELEMETRY_REQUIRED = ("SYS_STATUS", "EKF_STATUS_REPORT", "ATTITUDE")
+#: REQUEST_DATA_STREAM groups carrying each message on ArduPilot (the fallback when SET_MESSAGE_INTERVAL fails)
+DATA_STREAM_OF: dict[str, int] = {"SYS_STATUS": mav.MAV_DATA_STREAM_EXTENDED_STATUS,
+                                  "LOCAL_POSITION_NED": mav.MAV_DATA_STREAM_POSITION,
+                                  "ATTITUDE": mav.MAV_DATA_STREAM_EXTRA1,
+                                  "EKF_STATUS_REPORT": mav.MAV_DATA_STREAM_EXTRA3,
+                                  "DISTANCE_SENSOR": mav.MAV_DATA_STREAM_EXTRA3}
 _LISTEN_ALL = ("0.0.0.0", "::", "")
 
 
@@ -170,6 +184,9 @@ class LinkStats:
     poses_link_down: int = 0
     vision_losses: int = 0
     statustexts: int = 0
+    statustexts_repeated: int = 0  # identical texts within ``statustext_repeat_s`` (logged once, counted here)
+    telemetry_requests: int = 0  # rounds of SET_MESSAGE_INTERVAL (and REQUEST_DATA_STREAM from the second on)
+    ekf_failsafes: int = 0  # "EKF Failsafe" STATUSTEXTs
     send_times: deque = field(default_factory=lambda: deque(maxlen=400))  # monotonic seconds of sent poses
 
     def send_rate_hz(self, window_s: float = 2.0) -> float:
@@ -228,6 +245,16 @@ class MavlinkAutopilot:
         self._sensors_health = 0
         self._sensors_present = 0
         self._origin = False
+        self._origin_llh: tuple[float, float, float] | None = None  # what GPS_GLOBAL_ORIGIN said (deg, deg, m)
+        self._origin_wanted = False  # set_origin() was called: (re)confirm the origin after every link-up
+        self._origin_tries = 0
+        self._next_origin = 0.0
+        self._rx: dict[str, float] = {}  # last arrival (monotonic) of each TELEMETRY_HZ message since link-up
+        self._link_up_at: float | None = None
+        self._telemetry_round = 0
+        self._next_telemetry = 0.0
+        self._interval_refused = False
+        self._text_seen: dict[str, tuple[float, int]] = {}  # STATUSTEXT -> (last logged, repeats since)
         self._position_ned = np.full(3, np.nan)
         self._velocity_ned = np.zeros(3)
         self._yaw_ned = 0.0
@@ -240,7 +267,8 @@ class MavlinkAutopilot:
         self.event_log: list[AutopilotEvent] = []  # every event of the session (state() drains only _events)
         # what we sent
         self._phase = FlightMode.DISARMED
-        self.target_m: np.ndarray | None = None
+        self.target_m: np.ndarray | None = None  # in skyscout's world
+        self._target_vehicle_m: np.ndarray | None = None  # the same target in the vehicle's EKF (baro height)
         self._last_pose: PoseEstimate | None = None
         self._last_sent_mono: float | None = None
         self._vision_lost = False
@@ -378,6 +406,8 @@ class MavlinkAutopilot:
             self._watchdogs(time.monotonic())
 
     def _watchdogs(self, now: float) -> None:
+        self._request_telemetry(now)
+        self._confirm_origin(now)
         with self._cv:
             hb = self._last_heartbeat
             up, armed = self._link_up, self._armed
@@ -391,6 +421,67 @@ class MavlinkAutopilot:
             log.warning("MAVLink: vision lost (no pose for %.1f s); stale poses are not sent, the autopilot "
                         "lands by itself after its EKF failsafe timeout (about 7 s on ArduPilot)", now - sent)
 
+    def _request_telemetry(self, now: float) -> None:
+        """Ask for every TELEMETRY_HZ message not arriving: SET_MESSAGE_INTERVAL each, and from the second round
+        on (or when the vehicle refused one) REQUEST_DATA_STREAM for their stream groups too."""
+        c = self.cfg
+        with self._cv:
+            if not self._link_up or now < self._next_telemetry:
+                return
+            first = self._telemetry_round == 0
+            stale = now - c.telemetry_timeout_s
+            missing = [k for k in TELEMETRY_HZ if self._rx.get(k, -math.inf) < stale
+                       and (first or k in TELEMETRY_REPEATED)]
+            fallback = not first or self._interval_refused
+            if not missing:
+                return
+            self._telemetry_round += 1
+            self._next_telemetry = now + c.telemetry_timeout_s
+            since = now - (self._link_up_at or now)
+        for name in missing:
+            msg_id = getattr(mav, f"MAVLINK_MSG_ID_{name}")
+            self._send("command_long_send", c.target_system, c.target_component, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                       0, msg_id, 1e6 / TELEMETRY_HZ[name], 0, 0, 0, 0, 0)
+        if fallback:
+            for stream in sorted({DATA_STREAM_OF[k] for k in missing}):
+                hz = max(TELEMETRY_HZ[k] for k in missing if DATA_STREAM_OF[k] == stream)
+                self._send("request_data_stream_send", c.target_system, c.target_component, stream,
+                           int(math.ceil(hz)), 1)
+        self.stats.telemetry_requests += 1
+        silent = [k for k in missing if k in TELEMETRY_REQUIRED]
+        if not first and silent:
+            log.warning("MAVLink: %s not received %.0f s after the link came up; asked again with "
+                        "SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM", ", ".join(silent), since)
+
+    def _confirm_origin(self, now: float) -> None:
+        """After set_origin() and after every link-up: ask for GPS_GLOBAL_ORIGIN (MAV_CMD_REQUEST_MESSAGE); from
+        the second try on, send SET_GPS_GLOBAL_ORIGIN too. ArduPilot echoes the origin only when it sets it and
+        ignores the message once an origin exists (an earlier session on the same boot), so asking comes first."""
+        c = self.cfg
+        with self._cv:
+            if not (self._origin_wanted and self._link_up) or self._origin or now < self._next_origin:
+                return
+            tries = self._origin_tries
+            self._origin_tries += 1
+            self._next_origin = now + 1.0
+        if tries > 0:
+            self._send("set_gps_global_origin_send", c.target_system, int(round(c.origin_lat_deg * 1e7)),
+                       int(round(c.origin_lon_deg * 1e7)), int(round(c.origin_alt_m * 1e3)),
+                       int(time.time() * 1e6))
+        self._send("command_long_send", c.target_system, c.target_component, mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                   mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0)
+
+    def telemetry_missing(self) -> list[str]:
+        """The required telemetry messages not received since the link came up."""
+        with self._cv:
+            return [k for k in TELEMETRY_REQUIRED if k not in self._rx]
+
+    @property
+    def origin_llh(self) -> tuple[float, float, float] | None:
+        """The EKF origin the vehicle reported (lat deg, lon deg, alt m), None before GPS_GLOBAL_ORIGIN."""
+        with self._cv:
+            return self._origin_llh
+
     def _handle(self, msg: Any) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
@@ -400,12 +491,18 @@ class MavlinkAutopilot:
             return
         now = time.monotonic()
         with self._cv:
+            if kind in TELEMETRY_HZ:
+                self._rx[kind] = now
             if kind == "HEARTBEAT":
                 if msg.autopilot == mav.MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != self.cfg.target_component:
                     return  # a GCS or another companion, not the flight controller
                 if not self._link_up:
                     log.info("MAVLink: vehicle %d is up (autopilot type %d)", src, msg.autopilot)
                     self._link_up = True
+                    self._link_up_at = now
+                    self._rx = {}  # a reboot resets the vehicle's stream rates: ask again (the I/O thread)
+                    self._telemetry_round, self._next_telemetry = 0, now
+                    self._origin, self._origin_tries, self._next_origin = False, 0, now  # re-confirmed below
                     self._push(AutopilotEvent(self.clock(), "link_up", self.url))
                 self._last_heartbeat = now
                 self._autopilot_type = msg.autopilot
@@ -426,9 +523,10 @@ class MavlinkAutopilot:
                 self._sensors_health = int(msg.onboard_control_sensors_health)
                 self._sensors_present = int(msg.onboard_control_sensors_present)
             elif kind == "GPS_GLOBAL_ORIGIN":
+                llh = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
                 if not self._origin:
-                    log.info("MAVLink: EKF origin set (%.7f, %.7f)", msg.latitude * 1e-7, msg.longitude * 1e-7)
-                self._origin = True
+                    log.info("MAVLink: EKF origin (%.7f, %.7f, %.1f m)", *llh)
+                self._origin, self._origin_llh = True, llh
             elif kind == "LOCAL_POSITION_NED":
                 self._position_ned = np.array([msg.x, msg.y, msg.z])
                 self._velocity_ned = np.array([msg.vx, msg.vy, msg.vz])
@@ -436,6 +534,8 @@ class MavlinkAutopilot:
                 self._yaw_ned = float(msg.yaw)
             elif kind == "COMMAND_ACK":
                 self._acks[int(msg.command)] = (int(msg.result), now)
+                if msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL and msg.result != mav.MAV_RESULT_ACCEPTED:
+                    self._interval_refused = True  # older firmware: REQUEST_DATA_STREAM from the next round
             elif kind == "PARAM_VALUE":
                 name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else str(msg.param_id)
                 self._params[name] = (float(msg.param_value), int(msg.param_type))
@@ -443,9 +543,20 @@ class MavlinkAutopilot:
                 text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else str(msg.text)
                 self._texts.append((now, int(msg.severity), text))
                 self.stats.statustexts += 1
-                level = logging.ERROR if msg.severity <= 3 else logging.WARNING if msg.severity == 4 else logging.INFO
-                log.log(level, "autopilot: %s", text)
-                self._push(AutopilotEvent(self.clock(), "statustext", text))
+                self.stats.ekf_failsafes += int("EKF Failsafe" in text and "Cleared" not in text)
+                last, repeats = self._text_seen.get(text, (-math.inf, 0))
+                if now - last < self.cfg.statustext_repeat_s:  # e.g. "Field Elevation Set: 0m" once a second
+                    self._text_seen[text] = (last, repeats + 1)
+                    self.stats.statustexts_repeated += 1
+                    log.debug("autopilot (repeated): %s", text)
+                else:
+                    self._text_seen[text] = (now, 0)
+                    if repeats:
+                        text = f"{text} (repeated {repeats} times in the {now - last:.0f} s before)"
+                    level = (logging.ERROR if msg.severity <= 3 else logging.WARNING if msg.severity == 4
+                             else logging.INFO)
+                    log.log(level, "autopilot: %s", text)
+                    self._push(AutopilotEvent(self.clock(), "statustext", text))
             elif kind == "DISTANCE_SENSOR":
                 arrival = self.clock()
                 if msg.orientation == mav.MAV_SENSOR_ROTATION_PITCH_270 and math.isfinite(arrival):  # downward
@@ -484,38 +595,56 @@ class MavlinkAutopilot:
         self.event_log.append(event)
 
     def _last_text(self, since: float) -> str:
+        """The newest STATUSTEXT since ``since`` (monotonic), a warning or worse first (a refusal's reason, not
+        the "Field Elevation Set" chatter around it)."""
         with self._cv:
-            texts = [t for (when, _, t) in self._texts if when >= since]
-        return texts[-1] if texts else ""
+            texts = [(sev, t) for (when, sev, t) in self._texts if when >= since]
+        serious = [t for sev, t in texts if sev <= mav.MAV_SEVERITY_WARNING]
+        return serious[-1] if serious else texts[-1][1] if texts else ""
 
     # --- readiness -------------------------------------------------------------------------------
     def set_origin(self, timeout_s: float | None = None) -> None:
-        """SET_GPS_GLOBAL_ORIGIN and wait for the GPS_GLOBAL_ORIGIN echo (re-sent every second).
+        """Make sure the EKF has an origin and wait until the vehicle confirms it with GPS_GLOBAL_ORIGIN.
 
-        Without an origin ArduPilot refuses to arm ("AHRS: waiting for home") even with healthy EKF flags."""
+        Without an origin ArduPilot refuses to arm ("AHRS: waiting for home") even with healthy EKF flags. The
+        I/O thread first asks for the origin (an origin already set, e.g. by an earlier session on the same boot,
+        is accepted as it is), then sends SET_GPS_GLOBAL_ORIGIN (``hardware.mavlink.origin_*``) and asks again
+        every second; it does the same after every reconnection."""
+        timeout = self.cfg.origin_timeout_s if timeout_s is None else timeout_s
+        with self._cv:
+            self._origin_wanted = True
+            self._cv.notify_all()
+            ok = self._cv.wait_for(lambda: self._origin, timeout)
+            tries = self._origin_tries
+        if not ok:
+            raise AutopilotError(f"the EKF origin was not confirmed within {timeout:.0f} s (no GPS_GLOBAL_ORIGIN "
+                                 f"after {tries} requests and SET_GPS_GLOBAL_ORIGIN; {self.readiness().reason}): "
+                                 "check that EK3 is enabled (AHRS_EKF_TYPE=3) and that GPS1_TYPE=0 "
+                                 "(skyscout autopilot-setup)")
+        llh = self.origin_llh
         c = self.cfg
-        timeout = c.origin_timeout_s if timeout_s is None else timeout_s
-        deadline = time.monotonic() + timeout
-        while True:
-            self._send("set_gps_global_origin_send", c.target_system, int(round(c.origin_lat_deg * 1e7)),
-                       int(round(c.origin_lon_deg * 1e7)), int(round(c.origin_alt_m * 1e3)),
-                       int(time.time() * 1e6))
-            with self._cv:
-                if self._cv.wait_for(lambda: self._origin, min(1.0, max(0.0, deadline - time.monotonic()))):
-                    return
-            if time.monotonic() >= deadline:
-                raise AutopilotError(f"the EKF origin was not confirmed within {timeout:.0f} s (no GPS_GLOBAL_ORIGIN "
-                                     "after SET_GPS_GLOBAL_ORIGIN): check that EK3 is enabled (AHRS_EKF_TYPE=3) "
-                                     "and that GPS1_TYPE=0 (skyscout autopilot-setup)")
+        if llh is not None and (abs(llh[0] - c.origin_lat_deg) > 1e-6 or abs(llh[1] - c.origin_lon_deg) > 1e-6):
+            log.info("MAVLink: the vehicle keeps its existing EKF origin (%.7f, %.7f), not (%.7f, %.7f): any fixed "
+                     "point will do indoors", llh[0], llh[1], c.origin_lat_deg, c.origin_lon_deg)
 
     def readiness(self) -> Readiness:
         """What the vehicle reports now (non-blocking)."""
         with self._cv:
             link, origin, flags = self._link_up, self._origin, self._ekf_flags
             prearm = bool(self._sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK)
-        ekf = (flags & EKF_REQUIRED) == EKF_REQUIRED and not flags & EKF_FORBIDDEN
+            silent = [k for k in ("EKF_STATUS_REPORT", "SYS_STATUS") if k not in self._rx]
+            up_s = 0.0 if self._link_up_at is None else time.monotonic() - self._link_up_at
+            rounds = self._telemetry_round
+        ekf = (flags & EKF_REQUIRED) == EKF_REQUIRED and not flags & EKF_FORBIDDEN and not silent
+        prearm = prearm and not silent
         if not link:
             reason = f"no HEARTBEAT from the vehicle on {self.url}"
+        elif silent:
+            reason = (f"no telemetry: {' and '.join(silent)} not received in the {up_s:.0f} s since the link came "
+                      f"up, although requested {rounds} times (SET_MESSAGE_INTERVAL"
+                      f"{', REQUEST_DATA_STREAM' if rounds > 1 else ''}); the EKF state is unknown, not bad: check "
+                      "that this port carries MAVLink (SERIALn_PROTOCOL=2) and that nothing forces its SRn_* "
+                      "stream rates to 0")
         elif not origin:
             reason = "no EKF origin yet (SET_GPS_GLOBAL_ORIGIN not confirmed)"
         elif not ekf:
@@ -628,7 +757,8 @@ class MavlinkAutopilot:
         self._require(mav.MAV_CMD_NAV_TAKEOFF, "take-off", 0, 0, 0, math.nan, 0, 0, float(altitude_m))
         p = self.position_enu_m()
         base = p if np.all(np.isfinite(p)) else np.zeros(3)
-        self.target_m = np.array([base[0], base[1], base[2] + altitude_m])
+        self._target_vehicle_m = np.array([base[0], base[1], base[2] + altitude_m])
+        self.target_m = self._target_vehicle_m - [0.0, 0.0, self.height_offset_m()]
         self._phase = FlightMode.TAKEOFF
 
     def goto(self, position_m: np.ndarray, yaw_rad: float) -> None:
@@ -640,13 +770,14 @@ class MavlinkAutopilot:
             raise AutopilotError("position target refused: the vehicle is not armed")
         if self.mode_name != "GUIDED":
             raise AutopilotError(f"position target refused in mode {self.mode_name}: GUIDED needed")
-        p = vector_enu_to_ned(target)
+        vehicle_target = target + [0.0, 0.0, self.height_offset_m()]
+        p = vector_enu_to_ned(vehicle_target)
         if not self._send("set_position_target_local_ned_send", int(1e3 * time.monotonic()) & 0xFFFFFFFF,
                           self.cfg.target_system, self.cfg.target_component, mav.MAV_FRAME_LOCAL_NED,
                           POSITION_YAW_MASK, float(p[0]), float(p[1]), float(p[2]), 0, 0, 0, 0, 0, 0,
                           yaw_enu_to_ned(float(yaw_rad)), 0):
             raise AutopilotError(f"position target not sent: the MAVLink link {self.url} is down")
-        self.target_m = target.copy()
+        self.target_m, self._target_vehicle_m = target.copy(), vehicle_target
         self._phase = FlightMode.GUIDED
 
     def land(self) -> None:
@@ -734,6 +865,9 @@ class MavlinkAutopilot:
             fm = FlightMode.LAND
         else:
             fm = self._phase if self._phase != FlightMode.DISARMED else FlightMode.ARMED
+        if fm == FlightMode.TAKEOFF and self.at_target():  # ArduPilot holds in GUIDED once the climb is done
+            self._phase = fm = FlightMode.GUIDED
+            self._event("takeoff_complete")
         age = math.inf if self._last_sent_mono is None else time.monotonic() - self._last_sent_mono
         return AutopilotState(t=self.clock(), mode=fm, armed=armed, position_m=vector_ned_to_enu(p),
                               velocity_m_s=vector_ned_to_enu(v), yaw_rad=yaw_ned_to_enu(yaw),
@@ -742,12 +876,28 @@ class MavlinkAutopilot:
 
     def at_target(self, radius_m: float | None = None) -> bool:
         """True when the vehicle's estimate is within the radius of the last target and nearly still."""
-        if self.target_m is None:
+        target = self._target_vehicle_m
+        if target is None:
             return False
         r = self.cfg.waypoint_radius_m if radius_m is None else radius_m
         with self._cv:
             p, v = vector_ned_to_enu(self._position_ned), vector_ned_to_enu(self._velocity_ned)
-        return bool(np.all(np.isfinite(p)) and np.linalg.norm(p - self.target_m) < r and np.linalg.norm(v) < 0.15)
+        return bool(np.all(np.isfinite(p)) and np.linalg.norm(p - target) < r and np.linalg.norm(v) < 0.15)
+
+    def height_offset_m(self) -> float:
+        """The vehicle's EKF height minus skyscout's, both of the body now (0 when either is older than 0.5 s or
+        the EKF's height is the poses themselves). With the barometer as the EKF's height reference the two part
+        by the baro's drift (weather, doors, air conditioning: decimetres in minutes); targets are shifted by it
+        so the vehicle flies at skyscout's (rangefinder-fused) height."""
+        if self.cfg.position_source_z == "external_nav":
+            return 0.0
+        pose, sent = self._last_pose, self._last_sent_mono
+        now = time.monotonic()
+        with self._cv:
+            z_vehicle, rx = -float(self._position_ned[2]), self._rx.get("LOCAL_POSITION_NED", -math.inf)
+        if pose is None or sent is None or now - sent > 0.5 or now - rx > 0.5 or not math.isfinite(z_vehicle):
+            return 0.0
+        return z_vehicle - float(pose.T_world_body[2, 3])
 
     def drain_ranges(self) -> list[RangeSample]:
         """Downward DISTANCE_SENSOR readings since the last call, on the run clock."""

@@ -28,6 +28,7 @@ def run_autopilot_setup(config: MavlinkConfig, apply: bool = False) -> dict[str,
                 log.warning("%s", exc)
                 current[p.name] = None
         before = dict(current)
+        warnings = _height_source_warnings(config, ap)
         if apply:
             for row in parameter_table(wanted, current):
                 if not row["change"]:
@@ -46,6 +47,27 @@ def run_autopilot_setup(config: MavlinkConfig, apply: bool = False) -> dict[str,
         log.warning("reboot the flight controller: %s take effect only after a reboot",
                     ", ".join(p.name for p in wanted if p.reboot and p.name in changed))
     return {"connection": config.connection, "message": config.message, "parameters": rows, "applied": apply,
-            "changed": changed, "reboot_required": reboot,
+            "changed": changed, "reboot_required": reboot, "warnings": warnings,
             "px4": "EKF2_EV_CTRL=15, EKF2_HGT_REF=3 (vision), EKF2_EV_DELAY=<camera latency ms>, "
                    "EKF2_EV_POS_X/Y/Z=VISO_POS_X/Y/Z (docs/hardware.md)"}
+
+
+def _height_source_warnings(config: MavlinkConfig, ap: Any) -> list[str]:
+    """Refuse a rangefinder height without a rangefinder; warn about vision as the only height source."""
+    if config.position_source_z == "rangefinder":
+        try:
+            kind = ap.get_param("RNGFND1_TYPE")
+        except AutopilotError:
+            kind = None
+        if not kind:
+            raise AutopilotError("hardware.mavlink.position_source_z=rangefinder (EK3_SRC1_POSZ=2) needs a downward "
+                                 "rangefinder on the flight controller: set RNGFND1_TYPE, RNGFND1_ORIENT=25 and "
+                                 "RNGFND1_MAX_CM first, or keep the default baro")
+        return []
+    if config.position_source_z == "external_nav":
+        text = ("EK3_SRC1_POSZ=6: the poses are the EKF's only height source; when they stop (camera, SLAM or "
+                "companion lost) ArduPilot has no height reference (on SITL the vehicle climbed past 1,000 m "
+                "during LAND). Use the default baro unless you know why not")
+        log.warning("%s", text)
+        return [text]
+    return []

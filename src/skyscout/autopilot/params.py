@@ -29,15 +29,20 @@ class Parameter:
 
 def ardupilot_parameters(message: Literal["ODOMETRY", "VISION_POSITION_ESTIMATE"],
                          sensor_offset_flu_m: tuple[float, float, float],
-                         position_source_z: Literal["external_nav", "rangefinder", "baro"] = "external_nav",
+                         position_source_z: Literal["baro", "rangefinder", "external_nav"] = "baro",
                          ) -> list[Parameter]:
     """The parameters for EKF3 on external navigation without GPS.
 
     ``sensor_offset_flu_m`` is where the sent pose refers to (the camera) in the body FLU frame, metres;
-    ArduPilot wants it in FRD (VISO_POS_X/Y/Z) to remove the lever arm itself.
+    ArduPilot wants it in FRD (VISO_POS_X/Y/Z) to remove the lever arm itself. ``position_source_z`` is the
+    EKF's height reference: the barometer by default because it survives the loss of the poses (camera, SLAM
+    or the whole companion computer); with the poses as the only height source a vision loss during LAND
+    left ArduPilot's EKF without height and the vehicle climbed away (docs/hardware.md).
     """
     if message not in ("ODOMETRY", "VISION_POSITION_ESTIMATE"):
         raise ValueError(f"unknown external-navigation message {message!r}")
+    if position_source_z not in _POSZ:
+        raise ValueError(f"unknown height source {position_source_z!r} (known: {', '.join(_POSZ)})")
     off = vector_flu_to_frd(sensor_offset_flu_m) + 0.0  # + 0.0: no -0.0 in the printout
     velxy = SRC_EXTERNAL_NAV if message == "ODOMETRY" else SRC_NONE
     return [
@@ -51,13 +56,21 @@ def ardupilot_parameters(message: Literal["ODOMETRY", "VISION_POSITION_ESTIMATE"
         Parameter("EK3_SRC1_POSXY", SRC_EXTERNAL_NAV, "horizontal position from external navigation"),
         Parameter("EK3_SRC1_VELXY", velxy,
                   "horizontal velocity from ODOMETRY" if velxy else "VISION_POSITION_ESTIMATE has no velocity"),
-        Parameter("EK3_SRC1_POSZ", _POSZ[position_source_z], f"vertical position: {position_source_z}"),
+        Parameter("EK3_SRC1_POSZ", _POSZ[position_source_z], _POSZ_REASON[position_source_z]),
         Parameter("EK3_SRC1_VELZ", velxy, "vertical velocity as the horizontal"),
         Parameter("EK3_SRC1_YAW", SRC_EXTERNAL_NAV, "yaw from external navigation (no compass indoors)"),
         Parameter("COMPASS_USE", 0, "no compass indoors (external-nav yaw)"),
         Parameter("GPS1_TYPE", 0, "no GPS", reboot=True),
+        Parameter("FS_EKF_ACTION", 1, "EKF failsafe (vision lost): LAND"),
         Parameter("ARMING_CHECK", 1, "all pre-arm checks (skyscout waits for them, never skips them)"),
     ]
+
+
+_POSZ_REASON = {
+    "baro": "height from the barometer: survives a vision loss (skyscout corrects its targets for baro drift)",
+    "rangefinder": "height from the flight controller's own rangefinder (RNGFND1_*): survives a vision loss",
+    "external_nav": "height from the poses alone: UNSAFE, a vision loss leaves the EKF without height",
+}
 
 
 def parameter_table(params: list[Parameter], current: dict[str, float | None] | None = None) -> list[dict]:

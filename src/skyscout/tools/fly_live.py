@@ -278,7 +278,16 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
     messages, now, close_source, kind = open_source(settings, source)
     run = RunFolder(settings.run.runs_dir, "fly-live", settings)
     run.event(0.0, "start", source=source, mission=mission_name, connection=hw.mavlink.connection)
-    ap = autopilot or MavlinkAutopilot(hw.mavlink, clock=now)  # DISTANCE_SENSOR on the source's clock
+    try:
+        ap = autopilot or MavlinkAutopilot(hw.mavlink, clock=now)  # DISTANCE_SENSOR on the source's clock
+    except BaseException as exc:  # noqa: BLE001 - the folder records why it ended, then the error goes on
+        close_source()
+        run.event(0.0, "error", detail=str(exc), type=type(exc).__name__)
+        run.write_json("summary.json", {"run_dir": str(run.path), "source": source, "mission": mission_name,
+                                        "connection": hw.mavlink.connection, "ready": False, "armed_ever": False,
+                                        "error": str(exc)})
+        run.close()
+        raise
     stack = NavStack(settings, estimator="full")
     counts = {"imu": 0, "range": 0, "frames": 0, "frames_lost": 0, "ranges_from_autopilot": 0}
     relay = PoseRelay(ap, hw.mavlink.rate_hz, now, hw.fly.max_pose_age_s)
@@ -288,12 +297,17 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
     lost = False
     armed_ever = False
     error: str | None = None
+    failure: BaseException | None = None
+    t = 0.0
+    feed_started: float | None = None  # wall clock of the first message: the EKF's readiness counts from it
     next_mission = next_ready_check = -math.inf
     try:
         ap.set_origin()
         first_frame = True
         for m in messages:
             t = m.t
+            if feed_started is None:
+                feed_started = time.monotonic()
             if isinstance(m, ImuSample):
                 stack.on_imu(m)
                 counts["imu"] += 1
@@ -325,7 +339,7 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
                         run.event(t, "ready")
                         log.info("vehicle ready after %.1f s: starting the %s mission", time.monotonic() - wall0,
                                  mission_name)
-                    elif time.monotonic() - wall0 > hw.mavlink.ready_timeout_s:
+                    elif time.monotonic() - feed_started > hw.mavlink.ready_timeout_s:
                         raise AutopilotError(f"vehicle not ready to arm after {hw.mavlink.ready_timeout_s:.0f} s: "
                                              f"{r.reason}")
                 continue
@@ -352,6 +366,11 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
             if ap.mode_name not in ("LAND", "RTL"):
                 ap.land()
             ap.wait_disarmed()
+    except BaseException as exc:  # noqa: BLE001 - every exit path writes the record below, then re-raises
+        failure = exc
+        error = error or str(exc) or type(exc).__name__
+        run.event(t, "error", detail=error, type=type(exc).__name__)
+        _land_if_armed(ap)
     finally:
         relay.close()
         close_source()
@@ -387,11 +406,26 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
         "link_losses": stats.link_losses,
         "reconnects": stats.reconnects,
         "vision_losses": stats.vision_losses,
+        "ekf_failsafes": stats.ekf_failsafes,
+        "statustexts": stats.statustexts,
+        "statustexts_repeated": stats.statustexts_repeated,
         "wall_time_s": round(time.monotonic() - wall0, 3),
     }
     run.write_json("summary.json", summary)
     run.close()
+    if failure is not None:
+        raise failure
     return summary
+
+
+def _land_if_armed(ap: Any) -> None:
+    """After an error in flight: LAND unless the vehicle is already landing (best effort, never raises)."""
+    try:
+        if ap.state().armed and ap.mode_name not in ("LAND", "RTL"):
+            log.warning("fly: stopped while armed: commanding LAND")
+            ap.land()
+    except Exception as exc:  # noqa: BLE001 - the link may be what failed
+        log.error("fly: LAND after the error failed too (%s): take over with the RC transmitter", exc)
 
 
 def _make_mission(name: str, stack: Any, ap: Any, settings: Settings) -> Any:
