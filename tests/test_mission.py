@@ -343,7 +343,8 @@ def test_after_a_stop_the_vehicle_turns_to_face_its_new_route_before_moving() ->
         return SimpleNamespace(waypoint_m=p + np.array([0.5, 0.0, 0.0]), yaw_rad=0.0,
                                status=SimpleNamespace(value="moving"))
 
-    stack = SimpleNamespace(settings=Settings(), last_vff=None, plan=plan)
+    paths = []
+    stack = SimpleNamespace(settings=Settings(), last_vff=None, plan=plan, set_motion_path=paths.append)
     ap = _FakeAutopilot()
     yaw = {"now": math.radians(-90.0)}  # facing the obstacle to the south; the route goes east
     ap.state = lambda: SimpleNamespace(armed=True, yaw_rad=yaw["now"])
@@ -358,6 +359,9 @@ def test_after_a_stop_the_vehicle_turns_to_face_its_new_route_before_moving() ->
     turns = [c for c in ap.calls if c[0] == "goto"]
     assert turns[:3] == [("goto", (1.0, 1.0, 1.0), 0.0)] * 3  # at the hold point, yaw towards the goal (east)
     assert len(planned) == 1 and turns[3] == ("goto", (1.53, 1.0, 1.0), 0.0)  # within 20 deg: the VFF drives
+    # the reactive stop's corridor: no path while turning in place, then the path from the vehicle east
+    assert paths[:3] == [None] * 3
+    np.testing.assert_allclose(paths[3][[0, -1]], [[1.03, 1.0, 1.0], [3.03, 1.0, 1.0]], atol=1e-9)
     assert mission._turn_at is None
     ap.calls.clear()
     yaw["now"] = math.radians(180.0)  # a turn the autopilot never completes ends after turn_max_s

@@ -52,6 +52,17 @@ class MissionCounters:
     landed_on_loss: int = 0
     explore_started_s: float | None = None
     explore_done_s: float | None = None
+    failures: list[dict] = field(default_factory=list)  # every give-up: goal, why, time
+    # frontiers left when exploration ended, each {goal_xy, size_m, status, why}: status "abandoned" (failed
+    # explore.max_attempts times), "unreachable" (no route with the minimum clearance, or occupied voxels at
+    # every cell, §4.5) or "near_last_goal"
+    frontiers_left: list[dict] = field(default_factory=list)
+
+    @property
+    def exploration_complete(self) -> bool:
+        """The mission's own verdict: it ended exploring with no frontier abandoned (every one left is
+        unreachable with the vehicle's clearance)."""
+        return self.explore_done_s is not None and not any(f["status"] == "abandoned" for f in self.frontiers_left)
 
 
 class Mission:
@@ -156,7 +167,8 @@ class Mission:
             self._after_stop = False
             stop.new_target()
             self._turn_at, self._turn_until = np.array(position_m, dtype=np.float64), t + c.turn_max_s
-        elif stop.latched and (self._turn_at is not None or not self._heading_towards_view(position_m, yaw_rad)):
+        elif stop.latched and (self._turn_at is not None or (stop.latched_by == "camera"
+                                                               and not self._heading_towards_view(position_m, yaw_rad))):
             stop.new_target()  # the obstacle is ahead of the camera but the vehicle is not moving towards it
         if stop.latched:  # §4.5 reactive stop: hold, then a new target (a fresh route from here)
             self.counters.reactive_stops += 1
@@ -164,7 +176,9 @@ class Mission:
             log.info("t=%.1f reactive stop %d: an obstacle in the corridor ahead; holding %.1f s", t,
                      self.counters.reactive_stops, c.stop_hold_s)
             self.ap.goto(position_m, yaw_rad)
-            self._event(t, "reactive_stop", position_m=[round(float(v), 3) for v in position_m])
+            self.stack.set_motion_path(None)  # holding: not moving along a path
+            self._event(t, "reactive_stop", position_m=[round(float(v), 3) for v in position_m],
+                        corridor=stop.latched_by)
             self._hold_until = t + c.stop_hold_s
             self._after_stop = True
             if self._goal is not None and self._stops_this_goal >= c.stops_per_goal:
@@ -224,8 +238,7 @@ class Mission:
         def has_route(goal_xy: np.ndarray) -> bool:  # the same open cells as _plan_route's fallback clearance
             if not routes:
                 with self.stack._timed("route"):
-                    routes.append(RouteCheck(self.stack.grid, position_m[:2],
-                                             self.stack.settings.planning.vff.vehicle_radius_m))
+                    routes.append(RouteCheck(self.stack.grid, position_m[:2], self.config.route_min_clearance_m))
             return routes[0].check(goal_xy)
 
         sel = self.selector.select(fr, position_m[:2], lambda g: self.stack.is_reachable(g, z),
@@ -236,8 +249,16 @@ class Mission:
                 self.selector.last_goal_xy_m = None
                 return
             self.counters.explore_done_s = t
-            log.info("t=%.1f exploration complete: %s", t, self.selector.reason)
-            self._event(t, "exploration_complete", reason=self.selector.reason)
+            self.counters.frontiers_left = self._frontiers_left(fr, has_route if self.stack.grid is not None
+                                                                else None)
+            abandoned = [f for f in self.counters.frontiers_left if f["status"] == "abandoned"]
+            if abandoned:
+                log.warning("t=%.1f exploration ended with %d frontier(s) abandoned: %s", t, len(abandoned),
+                            "; ".join(f"({f['goal_xy'][0]:.2f}, {f['goal_xy'][1]:.2f}): {f['why']}" for f in abandoned))
+            else:
+                log.info("t=%.1f exploration complete: %s", t, self.selector.reason)
+            self._event(t, "exploration_complete" if not abandoned else "exploration_ended",
+                        reason=self.selector.reason, frontiers_left=self.counters.frontiers_left)
             self._goal = np.array(self.home)
             self._goal_t = t
             if not self._plan_route(position_m):
@@ -256,6 +277,33 @@ class Mission:
                                     "reason": sel.reason})
         self._event(t, "goal", goal_xy=[round(v, 3) for v in sel.goal_xy_m], quadrant=sel.quadrant)
 
+    def _frontiers_left(self, fr: object, has_route: Callable[[np.ndarray], bool] | None) -> list[dict]:
+        """What each frontier still there at the end is: abandoned (failed max_attempts times, with the give-up
+        reasons), unreachable (occupied voxels, §4.5, or no route with the minimum clearance) or too near."""
+        sel, out = self.selector, []
+        z = self.config.takeoff_altitude_m
+        r = self.stack.settings.explore.unreachable_radius_m
+        for f in fr.frontiers:  # type: ignore[attr-defined]
+            goal = sel.goal_of(f)
+            if sel.is_chosen(f):
+                continue
+            entry = {"goal_xy": [round(goal[0], 3), round(goal[1], 3)], "size_m": round(f.size * f.resolution_m, 2)}
+            failed = sel.attempts_failed(goal)
+            if failed >= sel.config.max_attempts:
+                why = [e["why"] for e in self.counters.failures
+                       if math.hypot(e["goal_xy"][0] - goal[0], e["goal_xy"][1] - goal[1]) <= r]
+                entry.update(status="abandoned", why=f"failed {failed} times: " + ", ".join(why))
+            elif any(math.hypot(g[0] - goal[0], g[1] - goal[1]) <= r for g in sel.unreachable_goals) or \
+                    not self.stack.is_reachable(np.asarray(goal), z):
+                entry.update(status="unreachable", why="occupied voxels at the goal (§4.5 check)")
+            elif has_route is not None and not any(has_route(p) for p in f.cells_xy_m()[::4]):
+                entry.update(status="unreachable",
+                             why=f"no route with {self.config.route_min_clearance_m:.2f} m clearance")
+            else:
+                entry.update(status="near_last_goal", why="within explore.min_goal_distance_m of the last goal")
+            out.append(entry)
+        return out
+
     def _plan_route(self, position_m: np.ndarray) -> bool:
         """Sub-goals to the goal through known free space (``planning.route``); False when there is none."""
         grid = self.stack.grid
@@ -264,9 +312,8 @@ class Mission:
         with self.stack._timed("route"):
             # keep clear of the reactive-stop corridor where there is room, else the vehicle's own radius
             route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_clearance_m)
-            if route is None:
-                route = grid_route(grid, position_m[:2], self._goal[:2],
-                                   self.stack.settings.planning.vff.vehicle_radius_m)
+            if route is None:  # a doorway: the minimum clearance (docs/planning.md "Doorways")
+                route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_min_clearance_m)
         if route is None:
             self.routes_failed += 1
             return False
@@ -287,13 +334,38 @@ class Mission:
         self._next_plan = t + 1.0 / self.config.planner_rate_hz
         if self._turn_at is not None and self._turn_first(t, position_m):
             return
-        step = self.stack.plan(position_m, self._target(position_m))
+        target = self._target(position_m)
+        step = self.stack.plan(position_m, target)
         wp = step.waypoint_m.copy()
         wp[2] = self.config.takeoff_altitude_m
         self.ap.goto(wp, step.yaw_rad)
+        self.stack.set_motion_path(self._motion_path(position_m, wp, target))
         self.counters.waypoints.append((t, *wp, step.yaw_rad, step.status.value))
         if step.status.value == "stuck" and self.phase == Phase.EXPLORE:
             self._give_up(t, "vff stuck")
+
+    def _motion_path(self, position_m: np.ndarray, waypoint_m: np.ndarray, target_m: np.ndarray,
+                     length_m: float = 2.0) -> np.ndarray:
+        """(K, 3) the path about to be flown: from the vehicle through the waypoint, the route's sub-goal and
+        the route beyond, cut at ``length_m`` (the reactive stop's corridor follows it)."""
+        z = self.config.takeoff_altitude_m
+        pts = [np.asarray(position_m[:2], float), waypoint_m[:2], target_m[:2]]
+        if self._route is not None and len(self._route):
+            pts += list(self._route[self._sub + 1:])
+        out, total = [pts[0]], 0.0
+        for p in pts[1:]:
+            d = float(np.linalg.norm(p - out[-1]))
+            if d < 1e-3:
+                continue
+            if total + d >= length_m:
+                out.append(out[-1] + (p - out[-1]) * (length_m - total) / d)
+                break
+            out.append(np.asarray(p, float))
+            total += d
+        if len(out) < 2:
+            out.append(out[0] + 1e-3)  # on the spot: a stub (the stop then looks only where the vehicle is)
+        xy = np.asarray(out)
+        return np.column_stack([xy, np.full(len(xy), z)])
 
     def _turn_first(self, t: float, position_m: np.ndarray) -> bool:
         """After a stop: turn in place towards the route's next sub-goal while it lies more than turn_first_deg
@@ -307,6 +379,7 @@ class Mission:
             self._turn_at = None
             return False
         self.ap.goto(self._turn_at, yaw)
+        self.stack.set_motion_path(None)  # turning in place
         return True
 
     def _drop_unreachable(self, t: float) -> None:
@@ -325,6 +398,8 @@ class Mission:
             return
         self.selector.mark_failed(self._goal[:2])
         self.counters.given_up += 1
+        self.counters.failures.append({"t": round(t, 3), "goal_xy": [round(float(v), 3) for v in self._goal[:2]],
+                                       "why": why})
         self._event(t, "goal_given_up", goal_xy=[round(float(v), 3) for v in self._goal[:2]], why=why)
         self._goal = None
 

@@ -72,6 +72,7 @@ class NavStack:
         self.reachability = ReachabilityChecker(settings.planning.reachability)
         self.vff = VffPlanner(settings.planning.vff)
         self.stop = ReactiveStop(settings.planning.stop)
+        self.motion_path_m: np.ndarray | None = None  # (K, 3) world path about to be flown (the stop's corridor)
         self.timings: list[tuple[float, str, float]] = []  # (t, block, ms)
         self.last_height = None
         self.last_frontiers: FrontierResult | None = None  # the last WFD result (for logging)
@@ -185,9 +186,34 @@ class NavStack:
             with self._timed("mapping"):
                 self._insert_true(frame, T_world_body_true @ self.T_body_camera)
         with self._timed("stop"):
-            stop = self.stop.update(frame)  # §4.5 reactive stop on the depth ahead
+            stop = self.stop.update(frame, self._path_in_camera(frame.t, T_world_body_true, vision))  # §4.5
         self.lost = lost
         return FrameOutput(vision, lost, stop)
+
+    def set_motion_path(self, path_world_m: np.ndarray | None) -> None:
+        """The path the vehicle is about to fly, (K >= 2, 3) world ENU from its position on (None: not moving
+        along a path); the reactive stop's corridor follows it (``planning.stop.corridor = "path"``)."""
+        self.motion_path_m = None if path_world_m is None else np.asarray(path_world_m, dtype=np.float64)
+
+    def _path_in_camera(self, t: float, T_world_body_true: np.ndarray | None,
+                        vision: PoseEstimate | None) -> np.ndarray | None:
+        """``motion_path_m`` in the camera frame of this frame's pose (the SLAM's, else the fused prediction,
+        or the truth in groundtruth mode); None without a path or a pose."""
+        path = self.motion_path_m
+        if path is None or self.settings.planning.stop.corridor != "path":
+            return None
+        if self.estimator == "groundtruth":
+            T_world_body = T_world_body_true
+        elif vision is not None:
+            T_world_body = vision.T_world_body
+        elif self.fusion.initialised:
+            T_world_body = self.fusion.pose_estimate(max(t, self.fusion.t)).T_world_body
+        else:
+            return None
+        if T_world_body is None:
+            return None
+        T = T_world_body @ self.T_body_camera
+        return (path - T[:3, 3]) @ T[:3, :3]  # R^T (p - t), row-wise
 
     def _insert_true(self, frame: RgbdFrame, T_world_camera: np.ndarray) -> None:
         c, m = self.settings.mission, self.settings.slam.mapping

@@ -89,6 +89,14 @@ class ReactiveStopConfig(_Block):
     max_range_m: float = Field(4.0, gt=0.0)  # corridor points up to here give closest_m (for reports)
     pixel_stride: int = Field(4, ge=1, le=64)  # every n-th row and column
     min_points: int = Field(5, ge=1)  # corridor points needed to stop (single-pixel noise does not)
+    # "path": the corridor follows the planned path (the route the vehicle is about to fly, given by the
+    # mission), half_width_path_m each side of it, so a doorway the route leads through is not an obstacle;
+    # "camera": the dissertation's corridor along the optical axis, half_width_m each side (docs/planning.md)
+    corridor: Literal["path", "camera"] = "path"
+    # the vehicle radius (planning.vff.vehicle_radius_m 0.35) + 0.05 m: below the route's minimum clearance
+    # minus half a grid cell (mission.route_min_clearance_m 0.45 - 0.025), so a wall the route keeps clear of
+    # is never inside it
+    half_width_path_m: float = Field(0.40, gt=0.0)
 
     @model_validator(mode="after")
     def _ordered(self) -> ReactiveStopConfig:

@@ -551,6 +551,15 @@ def metrics_rows(metrics: dict[str, Any]) -> list[tuple[str, str, str, str, str]
     for key, label in (("odometry_losses", "odometry losses"), ("stalls", "VFF stalls"),
                        ("reactive_stops", "reactive stops"), ("frontiers_chosen", "frontier goals chosen")):
         rows.append((label, _num(metrics.get(key), "{:.0f}"), "n/a", "n/a", "—"))
+    ec = metrics.get("exploration_complete")
+    if isinstance(ec, bool):  # the mission's own verdict: were frontiers abandoned?
+        rows.append(("exploration complete (no frontier abandoned)", "yes" if ec else "no", "n/a", "yes",
+                     "yes" if ec else "no"))
+    for key, label in (("frontiers_abandoned", "abandoned frontier"), ("frontiers_unreachable",
+                                                                        "unreachable frontier")):
+        for f in metrics.get(key) or []:
+            where = f"({f['goal_xy'][0]:.2f}, {f['goal_xy'][1]:.2f}), {f.get('size_m', 0):.2f} m"
+            rows.append((label, html.escape(where), "n/a", "n/a", html.escape(str(f.get("why", "")))))
     for key in sorted(set(metrics) - _KNOWN_METRICS):  # whatever else the runner recorded, as is
         v = metrics[key]
         if v is None or isinstance(v, (bool, int, float, str)):
@@ -562,7 +571,7 @@ def metrics_rows(metrics: dict[str, Any]) -> list[tuple[str, str, str, str, str]
 _KNOWN_METRICS = {"scene", "seed", "estimator", "height_block", "exploration_time_s", "complete", "completeness",
                   "similarity", "crashed", "rmse_cm", "rmse_deg", "height_error_cm", "block_ms", "peak_rss_mb",
                   "cpu_percent", "flight_time_s", "wall_time_s", "odometry_losses", "stalls", "reactive_stops",
-                  "frontiers_chosen"}
+                  "frontiers_chosen", "exploration_complete", "frontiers_abandoned", "frontiers_unreachable"}
 
 
 def _table(head: list[str], rows: list[list[str]] | list[tuple[str, ...]]) -> str:
