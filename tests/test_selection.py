@@ -263,3 +263,16 @@ def test_bad_inputs() -> None:
     with pytest.raises(InputError):
         sel.mark_unreachable((np.nan, 1.0))
     assert sel.outcome is None and sel.history == []
+
+
+def test_a_long_frontier_seen_through_a_door_is_reached_by_its_cell_nearest_the_vehicle() -> None:
+    """Only the end of a 4 m frontier by the door has a route: the 8 alternatives near the goal (2 m of it)
+    do not, the frontier's cell nearest the vehicle does, and it is chosen instead of passing the frontier."""
+    far = line_frontier(3.0, 2.0, 6.0)  # nearest cell (3.0, 2.0); centroid cell ~ (3.0, 4.0)
+    routed = lambda g: bool(g[1] < 2.2)  # noqa: E731 - only the door end has a route
+    sel = FrontierSelector((0.0, 2.0))
+    got = sel.select([far], (0.0, 2.0), lambda g: True, routed)
+    assert got is not None and got.goal_xy_m == pytest.approx(far.nearest_xy_m)
+    # without a route anywhere the frontier is passed over (not marked unreachable: the map may open one)
+    sel = FrontierSelector((0.0, 2.0))
+    assert sel.select([far], (0.0, 2.0), lambda g: True, lambda g: False) is None and sel.unreachable_goals == []

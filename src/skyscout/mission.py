@@ -55,14 +55,15 @@ class MissionCounters:
     failures: list[dict] = field(default_factory=list)  # every give-up: goal, why, time
     # frontiers left when exploration ended, each {goal_xy, size_m, status, why}: status "abandoned" (failed
     # explore.max_attempts times), "unreachable" (no route with the minimum clearance, or occupied voxels at
-    # every cell, §4.5) or "near_last_goal"
+    # its goal, §4.5) or "reachable" (a route exists to some of its cells: exploration is not complete)
     frontiers_left: list[dict] = field(default_factory=list)
 
     @property
     def exploration_complete(self) -> bool:
         """The mission's own verdict: it ended exploring with no frontier abandoned (every one left is
         unreachable with the vehicle's clearance)."""
-        return self.explore_done_s is not None and not any(f["status"] == "abandoned" for f in self.frontiers_left)
+        return self.explore_done_s is not None and not any(f["status"] in ("abandoned", "reachable")
+                                                           for f in self.frontiers_left)
 
 
 class Mission:
@@ -251,7 +252,7 @@ class Mission:
             self.counters.explore_done_s = t
             self.counters.frontiers_left = self._frontiers_left(fr, has_route if self.stack.grid is not None
                                                                 else None)
-            abandoned = [f for f in self.counters.frontiers_left if f["status"] == "abandoned"]
+            abandoned = [f for f in self.counters.frontiers_left if f["status"] in ("abandoned", "reachable")]
             if abandoned:
                 log.warning("t=%.1f exploration ended with %d frontier(s) abandoned: %s", t, len(abandoned),
                             "; ".join(f"({f['goal_xy'][0]:.2f}, {f['goal_xy'][1]:.2f}): {f['why']}" for f in abandoned))
@@ -279,7 +280,7 @@ class Mission:
 
     def _frontiers_left(self, fr: object, has_route: Callable[[np.ndarray], bool] | None) -> list[dict]:
         """What each frontier still there at the end is: abandoned (failed max_attempts times, with the give-up
-        reasons), unreachable (occupied voxels, §4.5, or no route with the minimum clearance) or too near."""
+        reasons), unreachable (occupied voxels, §4.5, or no route with the minimum clearance) or reachable."""
         sel, out = self.selector, []
         z = self.config.takeoff_altitude_m
         r = self.stack.settings.explore.unreachable_radius_m
@@ -300,7 +301,7 @@ class Mission:
                 entry.update(status="unreachable",
                              why=f"no route with {self.config.route_min_clearance_m:.2f} m clearance")
             else:
-                entry.update(status="near_last_goal", why="within explore.min_goal_distance_m of the last goal")
+                entry.update(status="reachable", why="some of its cells have a route, none was chosen")
             out.append(entry)
         return out
 

@@ -202,6 +202,14 @@ class FrontierSelector:
             if ok(p):
                 log.debug("frontier goal (%.2f, %.2f) unreachable: its cell (%.2f, %.2f) is used", *goal, *p)
                 return (float(p[0]), float(p[1])), True
+        # a long frontier seen through a doorway: the cells near the goal may all lie beyond the door, while
+        # its cell nearest the vehicle (at the door) has a route
+        near = np.asarray(frontier.nearest_xy_m, dtype=np.float64)
+        if (passed and has_route is not None and self.config.alternative_goals > 0 and frontier.resolution_m > 0
+                and self.attempts_failed((float(near[0]), float(near[1]))) < self.config.max_attempts
+                and ok(near)):
+            log.debug("frontier goal (%.2f, %.2f) unreachable: its cell nearest the vehicle is used", *goal)
+            return (float(near[0]), float(near[1])), True
         return None, passed
 
     def _fresh_cell(self, frontier: Frontier, goal: tuple[float, float],
