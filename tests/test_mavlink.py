@@ -509,3 +509,14 @@ def test_autopilot_setup_refuses_a_rangefinder_height_without_a_rangefinder(fake
     out = run_autopilot_setup(_config(fake.url, position_source_z="external_nav"))
     assert out["warnings"] and "no height reference" in out["warnings"][0]
     assert json.dumps(out)
+
+
+def test_autopilot_setup_writes_gps_type_on_firmware_before_4_6(fake: FakeArduPilot) -> None:
+    """ArduCopter 4.5 (seen on SITL 4.5.4) has GPS_TYPE, not GPS1_TYPE: the older name is used."""
+    from skyscout.autopilot.mavlink_setup import run_autopilot_setup
+
+    fake.params["GPS_TYPE"] = fake.params.pop("GPS1_TYPE")
+    out = run_autopilot_setup(_config(fake.url), apply=True)
+    rows = {r["name"]: r for r in out["parameters"]}
+    assert rows["GPS1_TYPE"]["name_on_vehicle"] == "GPS_TYPE" and rows["GPS1_TYPE"]["current"] == 0.0
+    assert fake.params["GPS_TYPE"] == 0.0 and "GPS1_TYPE" not in fake.params and "GPS1_TYPE" in out["changed"]

@@ -299,7 +299,7 @@ class Mission:
                 entry.update(status="unreachable", why="occupied voxels at the goal (§4.5 check)")
             elif has_route is not None and not any(has_route(p) for p in f.cells_xy_m()[::4]):
                 entry.update(status="unreachable",
-                             why=f"no route with {self.config.route_min_clearance_m:.2f} m clearance")
+                             why=f"no route with {self.config.route_min_clearance_m:.3g} m clearance")
             else:
                 entry.update(status="reachable", why="some of its cells have a route, none was chosen")
             out.append(entry)

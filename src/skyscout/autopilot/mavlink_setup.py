@@ -20,13 +20,19 @@ def run_autopilot_setup(config: MavlinkConfig, apply: bool = False) -> dict[str,
     wanted = ardupilot_parameters(config.message, config.sensor_offset_m, config.position_source_z)
     current: dict[str, float | None] = {}
     changed: list[str] = []
+    on_vehicle: dict[str, str] = {}  # our name -> the firmware's (GPS1_TYPE is GPS_TYPE before ArduPilot 4.6)
     with MavlinkAutopilot(config) as ap:
         for p in wanted:
-            try:
-                current[p.name] = ap.get_param(p.name)
-            except AutopilotError as exc:
-                log.warning("%s", exc)
-                current[p.name] = None
+            current[p.name] = None
+            for name in (p.name, *p.aliases):
+                try:
+                    current[p.name] = ap.get_param(name)
+                    on_vehicle[p.name] = name
+                    break
+                except AutopilotError as exc:
+                    last = exc
+            if current[p.name] is None:
+                log.warning("%s", last)
         before = dict(current)
         warnings = _height_source_warnings(config, ap)
         if apply:
@@ -36,12 +42,13 @@ def run_autopilot_setup(config: MavlinkConfig, apply: bool = False) -> dict[str,
                 if current[row["name"]] is None:
                     raise AutopilotError(f"parameter {row['name']} is not on this vehicle: set it by hand (see "
                                          "docs/hardware.md) or update the firmware")
-                current[row["name"]] = ap.set_param(row["name"], row["value"])
+                current[row["name"]] = ap.set_param(on_vehicle[row["name"]], row["value"])
                 changed.append(row["name"])
                 log.info("set %s = %s", row["name"], row["value"])
     rows = parameter_table(wanted, current)
     for r in rows:
         r["previous"] = before.get(r["name"])
+        r["name_on_vehicle"] = on_vehicle.get(r["name"])
     reboot = any(p.reboot and p.name in changed for p in wanted)
     if reboot:
         log.warning("reboot the flight controller: %s take effect only after a reboot",

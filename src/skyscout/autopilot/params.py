@@ -25,6 +25,7 @@ class Parameter:
     value: float
     reason: str
     reboot: bool = False
+    aliases: tuple[str, ...] = ()  # older firmware's names for it (tried in turn when ``name`` is unknown)
 
 
 def ardupilot_parameters(message: Literal["ODOMETRY", "VISION_POSITION_ESTIMATE"],
@@ -60,7 +61,7 @@ def ardupilot_parameters(message: Literal["ODOMETRY", "VISION_POSITION_ESTIMATE"
         Parameter("EK3_SRC1_VELZ", velxy, "vertical velocity as the horizontal"),
         Parameter("EK3_SRC1_YAW", SRC_EXTERNAL_NAV, "yaw from external navigation (no compass indoors)"),
         Parameter("COMPASS_USE", 0, "no compass indoors (external-nav yaw)"),
-        Parameter("GPS1_TYPE", 0, "no GPS", reboot=True),
+        Parameter("GPS1_TYPE", 0, "no GPS", reboot=True, aliases=("GPS_TYPE",)),  # GPS_TYPE before 4.6
         Parameter("FS_EKF_ACTION", 1, "EKF failsafe (vision lost): LAND"),
         Parameter("ARMING_CHECK", 1, "all pre-arm checks (skyscout waits for them, never skips them)"),
     ]
