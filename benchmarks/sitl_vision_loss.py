@@ -9,10 +9,13 @@ You bring the SITL binary (built by hand from ArduPilot's sources; skyscout ship
    reads the parameters back with ``autopilot-setup`` (all must then say ``change: false``);
 3. session 1 on this boot: ``set_origin`` only (it sets the EKF origin), then closes;
 4. session 2 on the same boot: ``set_origin`` again (ArduPilot no longer echoes an origin once set),
-   readiness, arm, take off to 1 m, hover, then a vision blackout of ``--blackout`` s (no pose sent), while
+   readiness, arm, take off to ``--altitude`` (1 m), hover, then a vision blackout of ``--blackout`` s (no pose sent), while
    the true state is read from SITL's SIM_STATE on a second link;
 5. prints what ArduPilot did: the seconds to readiness, the failsafe's time after the last pose, the modes,
    the peak true altitude above the take-off point, the horizontal drift, whether it landed and disarmed.
+
+``--scenario land`` stops the poses 0.5 s after LAND is commanded instead (a vehicle still climbing 20 m
+above its take-off altitude is disarmed by force and reported).
 
 The poses sent are SITL's true pose (a perfect camera), stamped at 40 Hz, as ``skyscout fly``'s relay sends.
 
@@ -158,12 +161,13 @@ def setup(url: str, source: str, apply: bool) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def run(binary: Path, defaults: Path, source: str, blackout_s: float, hover_s: float) -> dict:
+def run(binary: Path, defaults: Path, source: str, blackout_s: float, hover_s: float, scenario: str,
+        altitude_m: float = 1.0) -> dict:
     folder = Path(tempfile.mkdtemp(prefix=f"sitl-{source}-"))
     ports = [free_port() for _ in range(3)]
     urls = [f"udpin:127.0.0.1:{p}" for p in ports]
     proc = start_sitl(binary, defaults, folder, ports)
-    out: dict = {"height_source": source, "folder": str(folder)}
+    out: dict = {"height_source": source, "scenario": scenario, "folder": str(folder)}
     try:
         time.sleep(3.0)
         out["listening"] = listening_sockets(proc.pid)
@@ -189,7 +193,7 @@ def run(binary: Path, defaults: Path, source: str, blackout_s: float, hover_s: f
             out["ready_after_poses_s"] = round(time.monotonic() - t0, 1)
             out["telemetry_requests"] = ap.stats.telemetry_requests
             ap.arm()
-            ap.takeoff(1.0)
+            ap.takeoff(altitude_m)
             deadline = time.monotonic() + 30
             while not ap.at_target(0.2) and time.monotonic() < deadline:
                 time.sleep(0.1)
@@ -198,6 +202,9 @@ def run(binary: Path, defaults: Path, source: str, blackout_s: float, hover_s: f
             time.sleep(hover_s)
             T = truth.pose()
             z0, xy0 = float(T[2, 3]), T[:2, 3].copy()
+            if scenario == "land":  # the poses stop just after LAND was commanded (the issue's fly-away)
+                ap.land()
+                time.sleep(0.5)
             cam.running.clear()  # the blackout
             t_loss = time.monotonic()
             peak, modes, failsafe_s = z0, [], None
@@ -207,11 +214,11 @@ def run(binary: Path, defaults: Path, source: str, blackout_s: float, hover_s: f
                 m = ap.mode_name
                 if not modes or modes[-1][1] != m:
                     modes.append((round(time.monotonic() - t_loss, 1), m))
-                if failsafe_s is None and m == "LAND":
+                if failsafe_s is None and m == "LAND" and scenario == "hover":
                     failsafe_s = time.monotonic() - t_loss
                 if not ap.armed:
                     break
-                if time.monotonic() - t_loss >= blackout_s and failsafe_s is None:
+                if time.monotonic() - t_loss >= blackout_s and failsafe_s is None and scenario == "hover":
                     break  # no failsafe within the blackout
                 if float(T[2, 3]) > z0 + 20.0:
                     log.error("climbing away (%.1f m): disarming by force", float(T[2, 3]))
@@ -247,10 +254,14 @@ def main() -> None:
     p.add_argument("--height-source", action="append", choices=["baro", "rangefinder", "external_nav"])
     p.add_argument("--blackout", type=float, default=10.0)
     p.add_argument("--hover", type=float, default=5.0)
+    p.add_argument("--altitude", type=float, default=1.0, help="take-off altitude, m")
+    p.add_argument("--scenario", choices=["hover", "land"], default="hover",
+                   help="the poses stop in hover, or just after LAND is commanded")
     a = p.parse_args()
     if a.sitl_binary is None or not Path(a.sitl_binary).is_file():
         p.error("give --sitl-binary PATH (or SKYSCOUT_SITL_BINARY)")
-    results = [run(a.sitl_binary, a.defaults, s, a.blackout, a.hover) for s in (a.height_source or ["baro"])]
+    results = [run(a.sitl_binary, a.defaults, s, a.blackout, a.hover, a.scenario, a.altitude)
+               for s in (a.height_source or ["baro"])]
     print(json.dumps(results, indent=1))
 
 
