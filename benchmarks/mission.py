@@ -1,6 +1,6 @@
 """The exploration mission (§5.2.2) over several seeds: Tables 3-4 figures, stall frequency, per-block time.
 
-Run: .venv/bin/python benchmarks/mission.py [--scene room] [--runs 3] [--seed 0] [--estimator full]
+Run: .venv/bin/python benchmarks/mission.py [--scene room | --scene doors-1.2,doors-1.0 | --scene doorways] [--runs 3] [--seed 0] [--estimator full]
      [--no-height] [--max-time 420] [--cpu N] [--set key=value ...] [--json-out FILE]
 
 Each run is one ``skyscout explore`` (a subprocess, so runs do not share memory or JIT state); its
@@ -70,11 +70,29 @@ def main() -> None:
     ap.add_argument("--json-out", type=Path)
     a = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stdout)
+    scenes = [s for s in a.scene.split(",") if s]
+    if a.scene == "doorways":
+        scenes = DOORWAYS
+    everything = {}
+    for scene in scenes:
+        everything[scene] = _bench_scene(a, scene)
+    if a.json_out:
+        a.json_out.write_text(json.dumps({"args": vars(a) | {"json_out": str(a.json_out)}, "scenes": everything},
+                                         indent=1, default=str))
+
+
+#: the doorway layouts of docs/planning.md "Doorways" (``--scene doorways``)
+DOORWAYS = ["doors-1.2", "doors-1.0", "doors-0.9", "doors-1.5", "door-corridor-end", "door-room-corner",
+            "doors-in-a-row"]
+
+
+def _bench_scene(a: argparse.Namespace, scene: str) -> dict:
+    """``a.runs`` missions in ``scene`` and their tables; returns the load and the runs' metrics."""
     load0 = os.getloadavg()
     results = []
     with tempfile.TemporaryDirectory(prefix="skyscout-bench-") as tmp:
         for k in range(a.runs):
-            m = run_once(a.scene, a.seed + k, a.estimator, a.no_height, a.max_time, a.overrides, Path(tmp), a.cpu)
+            m = run_once(scene, a.seed + k, a.estimator, a.no_height, a.max_time, a.overrides, Path(tmp), a.cpu)
             results.append(m)
             log.info("run %d/%d seed %d: %s", k + 1, a.runs, a.seed + k,
                      m.get("error") or f"explored in {_fmt(m.get('exploration_time_s'))} s, "
@@ -82,7 +100,7 @@ def main() -> None:
     load1 = os.getloadavg()
     ok = [m for m in results if "error" not in m]
     log.info("")
-    log.info("%s, estimator %s%s, %d runs%s, load %.1f -> %.1f", a.scene, a.estimator,
+    log.info("%s, estimator %s%s, %d runs%s, load %.1f -> %.1f", scene, a.estimator,
              " (no height block)" if a.no_height else "", a.runs, "" if a.cpu is None else f", pinned to CPU {a.cpu}",
              load0[0], load1[0])
     log.info("| seed | explored s | complete % | crashed | rmse x/y/z cm | yaw deg | stalls/escapes | stops "
@@ -101,14 +119,20 @@ def main() -> None:
     if ok:
         times = [m["exploration_time_s"] for m in ok if m["exploration_time_s"] is not None]
         complete = sum(1 for m in ok if m["completeness"] >= 0.95 and not m["crashed"])
-        ref = DISSERTATION.get(a.scene, {})
+        ref = DISSERTATION.get(scene, {})
         log.info("")
         log.info("| figure | ours | dissertation | target |")
         log.info("|---|---|---|---|")
         log.info("| exploration time (median) | %s s | %s s | <= %s s |", _fmt(statistics.median(times)) if times else "-",
-                 ref.get("exploration_time_s", "-"), TARGET.get(a.scene, "-"))
+                 ref.get("exploration_time_s", "-"), TARGET.get(scene, "-"))
         log.info("| complete (>= 95 %%) and no crash | %d/%d | %s | all |", complete, len(ok), ref.get("complete_runs", "-"))
         log.info("| crashes | %d/%d | 0 | 0 |", sum(m["crashed"] for m in ok), len(ok))
+        log.info("| exploration complete (no frontier abandoned) | %d/%d | - | all |",
+                 sum(bool(m.get("exploration_complete")) for m in ok), len(ok))
+        log.info("| frontiers left unreachable (median) | %s | - | - |",
+                 statistics.median(len(m.get("frontiers_unreachable") or []) for m in ok))
+        log.info("| reactive stops per flight minute | %.2f | - | <= the built-in room's |",
+                 60 * sum(m["reactive_stops"] for m in ok) / sum(m["flight_time_s"] for m in ok))
         stalls = sum(m["stalls"] for m in ok)
         flight = sum(m["flight_time_s"] for m in ok)
         log.info("| VFF stalls (escapes) per flight minute | %.2f (%.2f) | - | - |", 60 * stalls / flight,
@@ -133,9 +157,7 @@ def main() -> None:
             vals = [m["block_ms"][block] for m in ok if block in m["block_ms"]]
             d, t = refs.get(block, ("-", "-"))
             log.info("| %s | %.3f | %s | %s |", block, statistics.median(vals), d, t)
-    if a.json_out:
-        a.json_out.write_text(json.dumps({"args": vars(a) | {"json_out": str(a.json_out)}, "load": [load0, load1],
-                                          "runs": results}, indent=1, default=str))
+    return {"load": [load0, load1], "runs": results}
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ QUICK = [
     ["vff.py"],
     ["map_assembly.py", "--repeats", "3"],
 ]
-MISSIONS = [["mission.py", "--scene", "room", "--runs", "3"]]
+MISSIONS = [["mission.py", "--scene", "room", "--runs", "3"], ["mission.py", "--scene", "doorways", "--runs", "1"]]
 
 
 def main() -> None:

@@ -433,3 +433,34 @@ def test_the_end_of_a_route_to_a_moved_goal_counts_as_reaching_it() -> None:
     assert mission._reached(np.array([5.3, 3.8, 1.0])) and not mission._reached(np.array([5.8, 3.8, 1.0]))
     mission._goal = None
     assert not mission._reached(np.array([5.125, 3.775, 1.0]))
+
+
+def test_frontiers_left_at_the_end_say_which_were_abandoned_and_which_are_unreachable() -> None:
+    """Three frontiers remain when exploration ends: one whose goal failed max_attempts times (three reactive
+    stops each) is abandoned with its reasons, one with no route is unreachable, one in an obstacle is
+    unreachable by the §4.5 check; the mission's verdict is then "not complete" only because of the first."""
+    from types import SimpleNamespace
+
+    from test_selection import line_frontier
+
+    from skyscout.config import MissionConfig, Settings
+    from skyscout.mission import Mission
+
+    abandoned, no_route, blocked = line_frontier(3.0, 1.0, 2.0), line_frontier(8.0, 1.0, 2.0), line_frontier(
+        5.0, 4.0, 5.0)
+    stack = SimpleNamespace(settings=Settings(), is_reachable=lambda g, z: not (g[0] > 4.5 and g[1] > 3.5))
+    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), np.array([0.0, 0.0, 1.0]), 0.0)  # type: ignore
+    goal = np.array([*mission.selector.goal_of(abandoned), 1.0])
+    for k in range(mission.selector.config.max_attempts):
+        mission._goal = goal.copy()
+        mission._give_up(10.0 * k, "reactive stops")
+    has_route = lambda g: bool(g[0] < 6.0)  # noqa: E731 - nothing beyond x = 6 has a route
+    left = mission._frontiers_left(SimpleNamespace(frontiers=[abandoned, no_route, blocked]), has_route)
+    by_x = {round(f["goal_xy"][0]): f for f in left}
+    assert by_x[3]["status"] == "abandoned" and by_x[3]["why"].startswith("failed 3 times: reactive stops")
+    assert by_x[8]["status"] == "unreachable" and "no route with 0.425 m clearance" in by_x[8]["why"]
+    assert by_x[5]["status"] == "unreachable" and "occupied voxels" in by_x[5]["why"]
+    mission.counters.explore_done_s, mission.counters.frontiers_left = 100.0, left
+    assert not mission.counters.exploration_complete
+    mission.counters.frontiers_left = [by_x[8], by_x[5]]  # only unreachable ones left: complete
+    assert mission.counters.exploration_complete

@@ -102,7 +102,8 @@ def _objects(scene) -> dict[str, list[Box3]]:
 
 
 def test_builtin_scene_names() -> None:
-    assert builtin_scenes() == ["height-course", "lshape", "room"]
+    assert builtin_scenes() == ["door-corridor-end", "door-room-corner", "doors-0.9", "doors-1.0", "doors-1.2",
+                                "doors-1.5", "doors-in-a-row", "height-course", "lshape", "room"]
 
 
 @pytest.mark.parametrize("name", ["room", "lshape", "height-course"])
