@@ -55,8 +55,8 @@ def test_a_doorway_is_passable_exactly_when_it_leaves_the_minimum_clearance(name
         assert float(edt[tuple(grid.index_of(np.array(door))[0])]) == pytest.approx(width / 2, abs=grid.resolution_m)
     # the vehicle's radius alone (the old fallback) would squeeze through every one of them
     assert grid_route(grid, start, np.array(targets[-1]), 0.35) is not None
-    # on the true geometry a gap passes with >= 17 free cells (0.85 m + the cells' edges): every one of these,
-    # the 0.9 m door too; in flight the mapped door is 0.10-0.15 m narrower and the 0.9 m one fails
+    # on the true geometry a gap passes with >= 19 free cells (0.95 m): 1.0 m doors and wider, not 0.9 m ones
+    # (in flight the mapped door is 0.10-0.15 m narrower still: docs/planning.md "Doorways")
     passable = width >= 2 * c_min + grid.resolution_m
     check = RouteCheck(grid, start, c_min)
     assert all(check.check(np.array(t)) for t in targets) == passable

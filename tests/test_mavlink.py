@@ -248,10 +248,7 @@ def test_lost_and_stale_poses_are_never_sent(fake: FakeArduPilot, ap: MavlinkAut
 def test_vision_loss_is_detected_and_the_vehicle_lands_by_itself(fake: FakeArduPilot, ap: MavlinkAutopilot) -> None:
     cam = Camera(fake, ap)
     try:
-        ap.prepare()
-        ap.arm()
-        ap.takeoff(0.8)
-        _wait(ap.at_target, 5.0, "take-off")
+        _airborne(ap, 0.8)
         cam.running.clear()  # the camera stops: skyscout sends nothing
         n = len(fake.odometry)
         _wait(lambda: not ap.armed, 5.0, "the autopilot's own failsafe landing")
@@ -418,11 +415,16 @@ def test_after_a_reboot_streams_and_origin_are_asked_for_again(fake: FakeArduPil
         cam.close()
 
 
-def _hover_then_lose_vision(fake: FakeArduPilot, ap: MavlinkAutopilot, cam: Camera) -> None:
+def _airborne(ap: MavlinkAutopilot, altitude_m: float = 1.0) -> None:
+    """Origin, readiness, arm, take off and wait for the altitude (a Camera must be sending)."""
     ap.prepare()
     ap.arm()
-    ap.takeoff(1.0)
+    ap.takeoff(altitude_m)
     _wait(ap.at_target, 5.0, "take-off")
+
+
+def _hover_then_lose_vision(fake: FakeArduPilot, ap: MavlinkAutopilot, cam: Camera) -> None:
+    _airborne(ap)
     fake.reset_peak()
     cam.running.clear()  # the camera (or the whole companion's SLAM) stops
 
@@ -466,10 +468,7 @@ def test_targets_are_shifted_by_the_baro_drift_so_the_vehicle_flies_at_skyscouts
     fake.baro_offset_m = 0.3  # the EKF's (baro) height reads 0.3 m low
     cam = Camera(fake, ap)
     try:
-        ap.prepare()
-        ap.arm()
-        ap.takeoff(1.0)
-        _wait(ap.at_target, 5.0, "take-off")
+        _airborne(ap)
         ap.goto(np.array([0.5, 0.0, 1.2]), 0.0)
         _wait(lambda: ap.at_target(0.03), 5.0, "the target")
         assert ap.height_offset_m() == pytest.approx(-0.3, abs=0.02)

@@ -458,7 +458,7 @@ def test_frontiers_left_at_the_end_say_which_were_abandoned_and_which_are_unreac
     left = mission._frontiers_left(SimpleNamespace(frontiers=[abandoned, no_route, blocked]), has_route)
     by_x = {round(f["goal_xy"][0]): f for f in left}
     assert by_x[3]["status"] == "abandoned" and by_x[3]["why"].startswith("failed 3 times: reactive stops")
-    assert by_x[8]["status"] == "unreachable" and "no route with 0.425 m clearance" in by_x[8]["why"]
+    assert by_x[8]["status"] == "unreachable" and "no route with 0.45 m clearance" in by_x[8]["why"]
     assert by_x[5]["status"] == "unreachable" and "occupied voxels" in by_x[5]["why"]
     mission.counters.explore_done_s, mission.counters.frontiers_left = 100.0, left
     assert not mission.counters.exploration_complete

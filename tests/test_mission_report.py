@@ -5,7 +5,6 @@ from __future__ import annotations
 import base64
 import json
 import re
-import time
 from pathlib import Path
 
 import numpy as np
@@ -189,14 +188,12 @@ def test_phase_spans() -> None:
     assert phase_spans(ev + [{"t": 8.0, "event": "phase", "phase": "done"}], 9.0)[-1] == ("done", 8.0, 8.0)
 
 
-def test_long_flight_is_fast(tmp_path: Path) -> None:
-    """A 10-minute flight: trajectory at 30 Hz, 8 blocks timed at 30 Hz (144 000 timing rows)."""
+def test_a_long_flight_renders_all_four_figures(tmp_path: Path) -> None:
+    """A 10-minute flight: trajectory at 30 Hz, 8 blocks timed at 30 Hz (144 000 timing rows). (Its time is
+    not asserted: tests never assert wall-clock times; it took ~2 s on the development machine.)"""
     run = make_run(tmp_path / "run", duration_s=600.0, rate_hz=30.0)
-    t0 = time.perf_counter()
     text = write_mission_report(run).read_text()
-    elapsed = time.perf_counter() - t0
     assert len(_pngs(text)) == 4
-    assert elapsed < 8.0, elapsed  # ~2 s on the development machine; slack for loaded CI
 
 
 @pytest.mark.skipif(not RERUN_AVAILABLE, reason="rerun-sdk (viz extra) not installed")

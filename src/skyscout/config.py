@@ -152,9 +152,10 @@ class MissionConfig(_Block):
     home_tolerance_m: float = Field(0.3, gt=0.0)
     route_clearance_m: float = Field(0.55, gt=0.0)  # preferred clearance of routes (> the stop corridor)
     # the least clearance a route may keep (a doorway): more than this from every occupied cell centre, i.e.
-    # >= 0.45 m on the 5 cm grid = 17 free cells across a gap; the mapped opening of a door is 0.10-0.15 m
-    # narrower than the door (docs/planning.md "Doorways"), so 1.0 m doors pass and 0.9 m ones do not
-    route_min_clearance_m: float = Field(0.425, gt=0.0)
+    # >= 0.5 m on the 5 cm grid = 19 free cells across a mapped gap: planning.vff.vehicle_radius_m 0.35 +
+    # 0.10 m. The mapped opening of a door is 0.10-0.15 m narrower than the door, so mapped 1.0 m doors are
+    # refused today; with 0.425 m they passed and one run hit a jamb (docs/planning.md "Doorways")
+    route_min_clearance_m: float = Field(0.45, gt=0.0)
     stop_hold_s: float = Field(1.0, ge=0.0)  # after a reactive stop: hold this long, then a new route
     stops_per_goal: int = Field(3, ge=1)  # reactive stops on the way to one goal before it is given up
     # after a stop's hold: turn in place to face the new route first when it lies more than this off the
