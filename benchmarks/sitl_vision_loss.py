@@ -4,7 +4,8 @@ You bring the SITL binary (built by hand from ArduPilot's sources; skyscout ship
 ``Tools/autotest/default_params/copter.parm``. The script, for each height source asked for:
 
 1. starts SITL in a fresh folder with its own physics (``--model quad``), its MAVLink ports as clients of
-   ours on 127.0.0.1 (nothing listens on another interface), and prints the listening sockets it finds;
+   ours on 127.0.0.1, and stops at once if SITL listens on anything but loopback (upstream SITL binds its
+   RC input to 0.0.0.0:5501: run the script in a private network namespace then, as its error says);
 2. runs ``skyscout autopilot-setup --apply`` (the product command) for that height source, reboots SITL and
    reads the parameters back with ``autopilot-setup`` (all must then say ``change: false``);
 3. session 1 on this boot: ``set_origin`` only (it sets the EKF origin), then closes;
@@ -21,6 +22,9 @@ The poses sent are SITL's true pose (a perfect camera), stamped at 40 Hz, as ``s
 
     .venv/bin/python benchmarks/sitl_vision_loss.py --sitl-binary PATH/arducopter \
         --defaults PATH/copter.parm --height-source baro --height-source external_nav
+    # an upstream SITL (RC input on 0.0.0.0:5501): in a private network namespace, as root
+    unshare -n sh -c 'ip link set lo up && .venv/bin/python benchmarks/sitl_vision_loss.py ...'
+
 """
 
 from __future__ import annotations
@@ -171,6 +175,16 @@ def run(binary: Path, defaults: Path, source: str, blackout_s: float, hover_s: f
     try:
         time.sleep(3.0)
         out["listening"] = listening_sockets(proc.pid)
+        # ``ss -Htulnp``: Netid State Recv-Q Send-Q Local Peer Process; the local address must be loopback
+        exposed = [line for line in out["listening"] if not line.split()[4].startswith(("127.", "[::1]:"))]
+        ifaces = {line.split(":")[0].strip() for line in Path("/proc/net/dev").read_text().splitlines()[2:]}
+        private = ifaces <= {"lo"}  # a network namespace with loopback only (/proc/net/dev is per namespace)
+        out["private_network_namespace"] = private
+        if exposed and not private:  # upstream SITL binds its RC input to 0.0.0.0:5501 (no option for it)
+            raise RuntimeError("SITL listens beyond loopback: " + "; ".join(exposed) + ". Run this script inside "
+                               "a private network namespace (e.g. `unshare -n sh -c 'ip link set lo up && "
+                               "python benchmarks/sitl_vision_loss.py ...'`) or use a SITL whose RC input binds "
+                               "127.0.0.1")
         applied = setup(urls[0], source, apply=True)
         out["setup_changed"] = applied["changed"]
         reboot(urls[0])
