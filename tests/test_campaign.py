@@ -236,3 +236,15 @@ def test_the_fresh_seed_campaign_spec_never_repeats_a_seed_of_the_documented_one
     known = expand(load_spec(root / "missions.yaml"), tmp_path / "b")
     assert len(fresh) == 18 and not {t.run_id for t in fresh} & {t.run_id for t in known}
     assert {t.run_id.split("--seed")[0] for t in fresh} == {"room-full", "lshape-full"}
+
+
+def test_the_doorway_campaign_spec_flies_every_doorway_layout(tmp_path: Path) -> None:
+    """benchmarks/campaigns/doorways.yaml (docs/planning.md "Doorways"): 19 runs over the seven built-in layouts."""
+    from skyscout.sim.scene import builtin_scenes
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "benchmarks" / "campaigns" / "doorways.yaml")
+    tasks = expand(spec, tmp_path)
+    names = {t.run_id.split("--seed")[0] for t in tasks}
+    assert len(tasks) == 19 and names == {s for s in builtin_scenes() if s.startswith("door")}
+    assert sum(t.run_id.startswith("doors-1.2--") for t in tasks) == 5
+    assert sum(t.run_id.startswith("doors-1.0--") for t in tasks) == 5
