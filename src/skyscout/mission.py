@@ -59,11 +59,15 @@ class MissionCounters:
     frontiers_left: list[dict] = field(default_factory=list)
 
     @property
+    def frontiers_abandoned(self) -> list[dict]:
+        """The frontiers left that exploration did not finish: abandoned, or still reachable."""
+        return [f for f in self.frontiers_left if f["status"] in ("abandoned", "reachable")]
+
+    @property
     def exploration_complete(self) -> bool:
         """The mission's own verdict: it ended exploring with no frontier abandoned (every one left is
         unreachable with the vehicle's clearance)."""
-        return self.explore_done_s is not None and not any(f["status"] in ("abandoned", "reachable")
-                                                           for f in self.frontiers_left)
+        return self.explore_done_s is not None and not self.frontiers_abandoned
 
 
 class Mission:
@@ -252,7 +256,7 @@ class Mission:
             self.counters.explore_done_s = t
             self.counters.frontiers_left = self._frontiers_left(fr, has_route if self.stack.grid is not None
                                                                 else None)
-            abandoned = [f for f in self.counters.frontiers_left if f["status"] in ("abandoned", "reachable")]
+            abandoned = self.counters.frontiers_abandoned
             if abandoned:
                 log.warning("t=%.1f exploration ended with %d frontier(s) abandoned: %s", t, len(abandoned),
                             "; ".join(f"({f['goal_xy'][0]:.2f}, {f['goal_xy'][1]:.2f}): {f['why']}" for f in abandoned))
