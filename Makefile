@@ -9,7 +9,7 @@ demo: setup
 	.venv/bin/skyscout explore --scene room
 
 test: setup
-	.venv/bin/python -m pytest
+	.venv/bin/python -m pytest -n 2 --dist loadscope  # two workers (2 cores); a module's tests stay in one
 
 bench: setup
 	.venv/bin/python benchmarks/run_all.py
