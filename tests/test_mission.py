@@ -16,7 +16,7 @@ import yaml
 
 from skyscout.errors import InputError
 from skyscout.geometry import R_BODY_OPTICAL, make_T
-from skyscout.planning.route import RouteCheck, grid_route
+from skyscout.planning.route import RouteCheck, clearance_at, grid_route
 from skyscout.report.rerun_log import RERUN_AVAILABLE
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.slam.mapping import CellState, OccupancyGrid2D
@@ -158,6 +158,47 @@ def test_route_goes_through_the_gap_with_clearance_and_fails_when_closed() -> No
     closed = OccupancyGrid2D(np.where(np.arange(120)[None, :] // 2 == 30, CellState.OCCUPIED, grid.data)
                              .astype(np.int8), (0.0, 0.0), 0.05)
     assert grid_route(closed, np.array([1.0, 1.0]), np.array([5.0, 1.0]), 0.35) is None
+
+
+@pytest.mark.parametrize("gap_cells", [20, 24])  # 1.0 m and 1.2 m
+def test_every_straight_leg_of_a_route_keeps_its_clearance_through_the_gap(gap_cells: int) -> None:
+    # the wavefront's staircase with every 10th cell kept cut the gap's corners (legs down to 0.40 m from a
+    # jamb with 0.45 m asked); sub-goals in sight of each other keep it
+    data = _corridor_grid().data.copy()
+    data[:, 59:61] = CellState.OCCUPIED
+    data[64 - gap_cells // 2:64 + gap_cells // 2, 59:61] = CellState.FREE
+    grid = OccupancyGrid2D(data, (0.0, 0.0), 0.05)
+    for start, goal in (((1.0, 1.0), (5.0, 1.0)), ((1.0, 3.4), (5.5, 0.6)), ((1.0, 0.6), (5.0, 3.4)),
+                        ((2.0, 0.6), (4.0, 0.6))):
+        route = grid_route(grid, np.array(start), np.array(goal), 0.45)
+        assert route is not None and np.allclose(route[-1], goal, atol=0.05)
+        for a, b in zip(route[:-1], route[1:]):
+            assert np.linalg.norm(b - a) <= 0.5 * np.sqrt(2) + 1e-9
+            assert clearance_at(grid, a + np.linspace(0, 1, 50)[:, None] * (b - a)).min() > 0.45
+
+
+def _door_grid(door_cells: int) -> OccupancyGrid2D:
+    """6 x 4 m at 5 cm: a room x < 3 m, a wall across x = 3 m with a door of ``door_cells`` free cells
+    centred at y = 2 m, and unknown space beyond it (a frontier seen through the door)."""
+    data = np.full((80, 120), CellState.UNKNOWN, np.int8)
+    data[:, :60] = CellState.FREE
+    data[:, 60:62] = CellState.OCCUPIED
+    lo = 40 - door_cells // 2
+    data[lo:lo + door_cells, 60:64] = CellState.FREE
+    data[[0, -1], :60] = CellState.OCCUPIED
+    data[:, 0] = CellState.OCCUPIED
+    return OccupancyGrid2D(data, (0.0, 0.0), 0.05)
+
+
+def test_the_nearest_routable_cell_to_a_frontier_behind_a_narrow_door_is_in_front_of_it() -> None:
+    grid = _door_grid(17)  # 0.85 m as mapped: no route with 0.45 m clearance through it
+    check = RouteCheck(grid, np.array([1.0, 2.0]), 0.45)
+    behind = np.array([3.15, 2.0])
+    assert not check.check(behind)
+    spot = check.nearest_reached(behind, 2.0)
+    assert spot is not None and check.check(spot)
+    assert 2.9 < spot[0] < 3.0 and abs(spot[1] - 2.0) < 0.1  # at the door's mouth, on its axis
+    assert check.nearest_reached(behind, 0.1) is None  # none that near
 
 
 def _dilation_wavefront(open_: np.ndarray, g: tuple[int, int]) -> np.ndarray:

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from boxes import door_wall, render_boxes
 
 from skyscout.errors import InputError
 from skyscout.messages import CameraIntrinsics, RgbdFrame
@@ -365,35 +366,6 @@ def test_planning_config_nests_the_blocks():
 # ------------------------------------------------------------------------------- the path corridor (doorways)
 
 
-def _render_boxes(boxes: list[tuple[tuple[float, float, float], tuple[float, float, float]]],
-                  cam_xyz: tuple[float, float, float], yaw_rad: float) -> tuple[np.ndarray, np.ndarray]:
-    """(depth (480, 640), R_world_camera) of axis-aligned world boxes (lo, hi) seen by a level camera at
-    ``cam_xyz`` facing ENU yaw ``yaw_rad`` (optical frame: x right, y down, z forward); 0 where nothing."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    R = np.array([[s, 0.0, c], [-c, 0.0, s], [0.0, -1.0, 0.0]])  # columns: x right, y down, z forward
-    u, v = np.meshgrid(np.arange(640), np.arange(480))
-    d_cam = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u, float)], axis=-1)
-    d = d_cam @ R.T
-    o = np.asarray(cam_xyz, float)
-    depth = np.full((480, 640), np.inf)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for lo, hi in boxes:
-            t1 = (np.asarray(lo) - o) / d
-            t2 = (np.asarray(hi) - o) / d
-            near = np.nanmax(np.minimum(t1, t2), axis=-1)
-            far = np.nanmin(np.maximum(t1, t2), axis=-1)
-            hit = (far >= near) & (far > 0)
-            depth = np.where(hit & (near < depth), np.maximum(near, 0.0), depth)
-    depth[~np.isfinite(depth)] = 0.0
-    return depth.astype(np.float32), R
-
-
-def _door_wall(width_m: float) -> list:
-    """A 0.2 m wall at y in [1.0, 1.2] with a door x in [-w/2, w/2] up to z = 2.1."""
-    h = width_m / 2
-    return [((-5.0, 1.0, 0.0), (-h, 1.2, 2.7)), ((h, 1.0, 0.0), (5.0, 1.2, 2.7)), ((-h, 1.0, 2.1), (h, 1.2, 2.7))]
-
-
 def _path_in_camera(path_xy: list, z: float, cam_xyz: tuple, R: np.ndarray) -> np.ndarray:
     p = np.array([[x, y, z] for x, y in path_xy])
     return (p - np.asarray(cam_xyz)) @ R  # R^T (p - c) row-wise
@@ -403,7 +375,7 @@ def test_the_path_corridor_does_not_stop_at_the_doorway_the_route_turns_into() -
     # mid-turn into a 1.0 m door from a corridor along x: the camera looks 70 deg left of +x, and its
     # corridor holds the right jamb's corner 0.32 m off its axis, 0.59 m ahead
     cam = (0.0, 0.55, 1.0)
-    depth, R = _render_boxes(_door_wall(1.0), cam, math.radians(70.0))
+    depth, R = render_boxes(door_wall(1.0), cam, math.radians(70.0), K)
     route = [(0.0, 0.55), (0.0, 1.1), (0.0, 2.0)]  # through the middle: 0.5 m from both jambs
     camera = ReactiveStop(ReactiveStopConfig(corridor="camera")).update(frame(depth))
     assert camera.stop  # the dissertation's corridor stops in front of a passable door
@@ -418,7 +390,7 @@ def test_the_path_corridor_does_not_stop_at_the_doorway_the_route_turns_into() -
 def test_the_path_corridor_still_stops_in_front_of_a_real_obstacle_on_the_path() -> None:
     cam = (0.0, 0.0, 1.0)
     crate = ((0.5, -0.2, 0.0), (0.9, 0.2, 1.2))  # 0.5 m ahead on a straight path
-    depth, R = _render_boxes([crate], cam, 0.0)
+    depth, R = render_boxes([crate], cam, 0.0, K)
     cfg = ReactiveStopConfig(stop_distance_m=1.0)
     ahead = ReactiveStop(cfg).update(frame(depth), _path_in_camera([(0, 0), (2, 0)], 1.0, cam, R))
     assert ahead.stop and ahead.closest_m == pytest.approx(0.5, abs=0.02)
@@ -426,7 +398,7 @@ def test_the_path_corridor_still_stops_in_front_of_a_real_obstacle_on_the_path()
     past = ReactiveStop(cfg).update(frame(depth), _path_in_camera([(0, 0), (0.0, 0.8), (2, 0.8)], 1.0, cam, R))
     assert not past.stop
     # a crate 0.5-0.9 m to the left, outside the camera's corridor: the path bending into it stops
-    depth, R = _render_boxes([((1.0, 0.5, 0.0), (1.4, 0.9, 1.2))], cam, 0.0)
+    depth, R = render_boxes([((1.0, 0.5, 0.0), (1.4, 0.9, 1.2))], cam, 0.0, K)
     side = [(0, 0), (0.6, 0.7), (2.0, 0.7)]
     cfg = ReactiveStopConfig(stop_distance_m=1.5)
     assert not ReactiveStop(ReactiveStopConfig(corridor="camera", stop_distance_m=1.5)).update(frame(depth)).stop

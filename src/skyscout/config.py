@@ -152,10 +152,11 @@ class MissionConfig(_Block):
     home_tolerance_m: float = Field(0.3, gt=0.0)
     route_clearance_m: float = Field(0.55, gt=0.0)  # preferred clearance of routes (> the stop corridor)
     # the least clearance a route may keep (a doorway): more than this from every occupied cell centre, i.e.
-    # >= 0.5 m on the 5 cm grid = 19 free cells across a mapped gap: planning.vff.vehicle_radius_m 0.35 +
-    # 0.10 m. The mapped opening of a door is 0.10-0.15 m narrower than the door, so mapped 1.0 m doors are
-    # refused today; with 0.425 m they passed and one run hit a jamb (docs/planning.md "Doorways")
+    # >= 0.5 m on the 5 cm grid = 19 free cells across a mapped gap (1.0 m doors pass, 0.9 m ones do not):
+    # planning.vff.vehicle_radius_m 0.35 + 0.10 m. A frontier with no such route is first looked at from
+    # the nearest routable cell (closer_look_m), then reported unreachable (docs/planning.md "Doorways")
     route_min_clearance_m: float = Field(0.45, gt=0.0)
+    closer_look_m: float = Field(2.0, ge=0.0)  # how far from such a frontier's goal the look may be (0: off)
     stop_hold_s: float = Field(1.0, ge=0.0)  # after a reactive stop: hold this long, then a new route
     stops_per_goal: int = Field(3, ge=1)  # reactive stops on the way to one goal before it is given up
     # after a stop's hold: turn in place to face the new route first when it lies more than this off the

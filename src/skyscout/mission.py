@@ -94,6 +94,7 @@ class Mission:
         self._flaky_hold: np.ndarray | None = None  # where the vehicle holds while the tracking is flaky
         self._tracked_since = 0.0
         self._near_only = 0
+        self._looked_at: list[np.ndarray] = []  # frontier goals a closer look was flown for (or tried)
         self._route: np.ndarray | None = None  # sub-goals through known free space to the goal
         self._hold_until = -math.inf
         self._stops_this_goal = 0
@@ -253,9 +254,11 @@ class Mission:
                 self._near_only += 1  # frontiers remain only next to the last goal: look again once more
                 self.selector.last_goal_xy_m = None
                 return
+            frontiers_left = self._frontiers_left(fr, has_route if self.stack.grid is not None else None)
+            if routes and self._closer_look(t, position_m, frontiers_left, routes[0]):
+                return
             self.counters.explore_done_s = t
-            self.counters.frontiers_left = self._frontiers_left(fr, has_route if self.stack.grid is not None
-                                                                else None)
+            self.counters.frontiers_left = frontiers_left
             abandoned = self.counters.frontiers_abandoned
             if abandoned:
                 log.warning("t=%.1f exploration ended with %d frontier(s) abandoned: %s", t, len(abandoned),
@@ -281,6 +284,39 @@ class Mission:
                                     "quadrant": sel.quadrant, "outcome": self.selector.outcome.value,
                                     "reason": sel.reason})
         self._event(t, "goal", goal_xy=[round(v, 3) for v in sel.goal_xy_m], quadrant=sel.quadrant)
+
+    def _closer_look(self, t: float, position_m: np.ndarray, frontiers_left: list[dict], routes: RouteCheck) -> bool:
+        """Before exploration ends with a frontier left for want of a route with the minimum clearance (or
+        with a route only to cells the selector did not try), fly once to the routable cell nearest its goal
+        (within closer_look_m) and look: a door seen from afar maps narrower than it is, from in front of it
+        as wide as it is (docs/planning.md "Doorways"). True when such a look was started."""
+        c = self.config
+        if c.closer_look_m <= 0:
+            return False
+        r = self.stack.settings.explore.unreachable_radius_m
+        for f in frontiers_left:  # no route yet, or routable only to cells the selector did not try
+            if not (f["status"] == "reachable" or f["why"].startswith("no route")):
+                continue
+            goal = np.asarray(f["goal_xy"], float)
+            if any(np.hypot(*(goal - g)) <= r for g in self._looked_at):
+                continue
+            self._looked_at.append(goal)
+            spot = routes.nearest_reached(goal, c.closer_look_m)
+            if spot is None or np.hypot(*(spot - position_m[:2])) < c.goal_reached_m:
+                continue  # nowhere to look from, or already there
+            self._goal = np.array([spot[0], spot[1], c.takeoff_altitude_m])
+            self._goal_t = t
+            self._stops_this_goal = 0
+            if not self._plan_route(position_m):
+                continue
+            self._turn_at = None
+            log.info("t=%.1f a closer look at the frontier at (%.2f, %.2f) (%s) from (%.2f, %.2f)", t, goal[0],
+                     goal[1], f["why"], spot[0], spot[1])
+            self._event(t, "closer_look", frontier_xy=[round(float(v), 3) for v in goal],
+                        goal_xy=[round(float(v), 3) for v in spot])
+            return True
+        self._goal = None
+        return False
 
     def _frontiers_left(self, fr: object, has_route: Callable[[np.ndarray], bool] | None) -> list[dict]:
         """What each frontier still there at the end is: abandoned (failed max_attempts times, with the give-up

@@ -30,11 +30,25 @@ def _nearest_open(open_: np.ndarray, rc: tuple[int, int], radius: int) -> tuple[
     return int(rr[k] + r0), int(cc[k] + c0)
 
 
+def _clearance_cells(grid: OccupancyGrid2D) -> np.ndarray:
+    """(H, W) float: each cell centre's distance to the nearest OCCUPIED cell centre, in cells."""
+    return distance_transform_edt(grid.data != CellState.OCCUPIED)
+
+
 def _open_cells(grid: OccupancyGrid2D, clearance_m: float) -> np.ndarray:
-    """(H, W) bool: FREE cells farther than ``clearance_m`` from every OCCUPIED cell."""
-    data = grid.data
-    return (data == CellState.FREE) & (distance_transform_edt(data != CellState.OCCUPIED) * grid.resolution_m
-                                       > clearance_m)
+    """(H, W) bool: FREE cells farther than ``clearance_m`` from every OCCUPIED cell (centre to centre)."""
+    return (grid.data == CellState.FREE) & (_clearance_cells(grid) * grid.resolution_m > clearance_m)
+
+
+def clearance_at(grid: OccupancyGrid2D, xy_m: np.ndarray) -> np.ndarray:
+    """(N,) metres from each (N, 2) world point's cell centre to the nearest OCCUPIED cell centre (0 off
+    the grid)."""
+    rc = grid.index_of(np.atleast_2d(np.asarray(xy_m, float))[:, :2])
+    h, w = grid.data.shape
+    inside = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
+    out = np.zeros(len(rc))
+    out[inside] = _clearance_cells(grid)[rc[inside, 0], rc[inside, 1]] * grid.resolution_m
+    return out
 
 
 def _snap_radius(clearance_m: float, resolution_m: float) -> int:
@@ -67,6 +81,23 @@ class RouteCheck:
     def check(self, goal_xy_m: np.ndarray) -> bool:
         g = _open_cell_of(self.grid, self._open, goal_xy_m, self._radius)
         return g is not None and bool(self._reached[g])
+
+    def nearest_reached(self, xy_m: np.ndarray, max_distance_m: float) -> np.ndarray | None:
+        """(2,) world x, y of the cell with a route nearest ``xy_m``, within ``max_distance_m``; None if none."""
+        g = self.grid
+        rc = g.index_of(np.asarray(xy_m, float)[:2])[0]
+        n = int(np.ceil(max_distance_m / g.resolution_m))
+        h, w = self._reached.shape
+        r0, r1, c0, c1 = max(rc[0] - n, 0), min(rc[0] + n + 1, h), max(rc[1] - n, 0), min(rc[1] + n + 1, w)
+        rr, cc = np.nonzero(self._reached[r0:r1, c0:c1])
+        if rr.size == 0:
+            return None
+        d2 = (rr + r0 - rc[0]) ** 2 + (cc + c0 - rc[1]) ** 2
+        k = int(np.argmin(d2))
+        if d2[k] * g.resolution_m**2 > max_distance_m**2:
+            return None
+        return np.array([g.origin_xy_m[0] + (cc[k] + c0 + 0.5) * g.resolution_m,
+                         g.origin_xy_m[1] + (rr[k] + r0 + 0.5) * g.resolution_m])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -104,11 +135,12 @@ def warmup() -> None:
 
 def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndarray, clearance_m: float = 0.35,
                spacing_m: float = 0.5, max_steps: int = 4000) -> np.ndarray | None:
-    """(K, 2) world x, y sub-goals from start to goal through FREE cells at least ``clearance_m`` from any
-    OCCUPIED cell (unknown cells are not entered); None when the goal cannot be reached that way.
+    """(K, 2) world x, y sub-goals from start to goal through FREE cells farther than ``clearance_m`` from
+    any OCCUPIED cell, centre to centre (unknown cells are not entered); None when the goal cannot be reached that way.
 
     Start and goal are moved to the nearest open cell within twice the clearance (a vehicle hugging a
-    wall, a frontier cell next to unknown space). Points are ``spacing_m`` apart along the route.
+    wall, a frontier cell next to unknown space). Points are at most ``spacing_m`` apart along the route,
+    each in sight of the one before through open cells (``_in_sight``).
     """
     data = grid.data
     res = grid.resolution_m
@@ -140,6 +172,23 @@ def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndar
     cells = np.array(path, dtype=np.float64)
     xy = np.column_stack([grid.origin_xy_m[0] + (cells[:, 1] + 0.5) * res,
                           grid.origin_xy_m[1] + (cells[:, 0] + 0.5) * res])
-    step = max(1, int(round(spacing_m / res)))
-    keep = list(range(step, len(xy) - 1, step)) + [len(xy) - 1]
-    return xy[keep]
+    return xy[_in_sight(open_, cells, max(1, int(round(spacing_m / res))))]
+
+
+def _in_sight(open_: np.ndarray, cells: np.ndarray, step: int) -> list[int]:
+    """Indices of sub-goals along the (K, 2) (row, col) path ``cells``: from each, the farthest path cell
+    at most ``step`` cells on whose straight segment (sampled every half cell) stays in ``open_`` cells.
+    The wavefront's path is a staircase; straight lines between every ``step``-th cell of it cut corners
+    (into a door's jamb), lines of sight keep the route's clearance all along."""
+    keep, i, last = [], 0, len(cells) - 1
+    while i < last:
+        j = np.arange(i + 1, min(i + step, last) + 1)
+        d = cells[j] - cells[i]
+        n = int(np.ceil(2 * np.abs(d).max())) + 1
+        f = np.linspace(0.0, 1.0, n)
+        rc = np.rint(cells[i] + f[None, :, None] * d[:, None, :]).astype(np.int64)  # (J, n, 2)
+        ok = open_[rc[..., 0], rc[..., 1]].all(axis=1)
+        i = int(j[np.flatnonzero(ok)[-1]]) if ok.any() else i + 1
+        keep.append(i)
+    return keep or [last]
+

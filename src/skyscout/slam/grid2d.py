@@ -26,33 +26,40 @@ def _logodds(p: float) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
-def _trace_free(ox: float, oy: float, px: np.ndarray, py: np.ndarray, res: float, c0: int, r0: int, w: int,
-                mark: np.ndarray, stamp: int, out: np.ndarray) -> int:
-    """Cells crossed by the 2-D rays (ox, oy) -> (px[i], py[i]), sampled every half cell, the end excluded.
+def _slab_evidence(ox: float, oy: float, oz: float, px: np.ndarray, py: np.ndarray, pz: np.ndarray, res: float,
+                   c0: int, r0: int, w: int, z_min: float, slab_m: float, hits: np.ndarray,
+                   passes: np.ndarray) -> None:
+    """Per cell and height slab, the end points (``hits``) and the rays crossing it (``passes``) of one node.
 
-    Writes the distinct flat indices (row * w + col, local) into ``out`` and returns their count; ``mark``
-    (flat int32) holds ``stamp`` for cells already written this call, so no cell is listed twice.
+    Rays (ox, oy, oz) -> (px[i], py[i], pz[i]) are sampled every half cell in x, y; a crossed cell counts a
+    ray once, at the slab of the ray's height where it enters, its end cell excluded. Slab 0 holds what is
+    below ``z_min`` (the floor), slabs 1.. the band in ``slab_m`` steps (the last one open above). ``hits``
+    and ``passes`` are (cells, slabs) int32 over the window of ``w`` columns from global cell (c0, r0),
+    added to.
     """
     half = 0.5 * res
-    n = 0
+    n_slabs = hits.shape[1]
     for i in range(px.size):
-        dx, dy = px[i] - ox, py[i] - oy
+        dx, dy, dz = px[i] - ox, py[i] - oy, pz[i] - oz
         length = math.sqrt(dx * dx + dy * dy)
         inv = 1.0 / max(length, 1e-9)
+        end = (int(math.floor(py[i] / res)) - r0) * w + (int(math.floor(px[i] / res)) - c0)
+        s_end = 0 if pz[i] < z_min else min(1 + int((pz[i] - z_min) / slab_m), n_slabs - 1)
+        hits[end, s_end] += 1
+        last = -1
         k = 0
         while True:
             frac = k * half * inv
+            k += 1
             if frac >= 1.0:
                 break
-            col = int(math.floor((ox + frac * dx) / res)) - c0
-            row = int(math.floor((oy + frac * dy) / res)) - r0
-            f = row * w + col
-            if mark[f] != stamp:
-                mark[f] = stamp
-                out[n] = f
-                n += 1
-            k += 1
-    return n
+            f = (int(math.floor((oy + frac * dy) / res)) - r0) * w + (int(math.floor((ox + frac * dx) / res)) - c0)
+            if f == last or f == end:
+                continue
+            last = f
+            z = oz + frac * dz
+            s = 0 if z < z_min else min(1 + int((z - z_min) / slab_m), n_slabs - 1)
+            passes[f, s] += 1
 
 
 class ProjectedGrid:
@@ -68,8 +75,7 @@ class ProjectedGrid:
         self._L = np.zeros((0, 0), np.float32)
         self._origin = np.zeros(2, np.int64)  # cell index (col, row) of L[0, 0] on the global lattice
         self._known = np.zeros((0, 0), bool)
-        self._mark = np.zeros(0, np.int32)  # _trace_free's per-call stamps, one per cell
-        self._stamp = 0
+        self._n_slabs = 1 + max(1, math.ceil((c.z_max_m - c.z_min_m) / c.grid_slab_m - 1e-9))
         self.nodes = 0
 
     def clear(self) -> None:
@@ -119,27 +125,31 @@ class ProjectedGrid:
         end = np.floor(pts[:, :2] / res).astype(np.int64)  # global (col, row) of each end point
         start = np.floor(o / res).astype(np.int64)
         self._ensure(np.minimum(end.min(axis=0), start), np.maximum(end.max(axis=0), start))
-        # free: samples every half cell along each 2-D ray, the end cell excluded (a compiled loop: the
-        # vectorised form allocates N x (longest ray / half a cell) samples, ~100 ms per node)
+        # per cell and height slab: the node's end points and the rays crossing it (a compiled loop), over
+        # the window of cells the node touches
+        lo, hi = np.minimum(end.min(axis=0), start), np.maximum(end.max(axis=0), start)
+        bw = int(hi[0] - lo[0]) + 1
+        hits = np.zeros(((int(hi[1] - lo[1]) + 1) * bw, self._n_slabs), np.int32)
+        passes = np.zeros_like(hits)
+        _slab_evidence(float(o[0]), float(o[1]), float(T[2, 3]), np.ascontiguousarray(pts[:, 0]),
+                       np.ascontiguousarray(pts[:, 1]), np.ascontiguousarray(pts[:, 2]), res, int(lo[0]), int(lo[1]),
+                       bw, c.z_min_m, c.grid_slab_m, hits, passes)
+        seen = np.flatnonzero(hits.any(axis=1) | passes.any(axis=1))
+        band_hits, band_passes = hits[seen, 1:], passes[seen, 1:]  # slab 0 (the floor) is free evidence
+        # an obstacle where, in some slab of the band, end points are at least grid_hit_fraction of the
+        # rays crossing there: noise that spills a few jamb points into a doorway's edge cell is outvoted
+        # by the rays through the doorway at the same height; a surface stops the rays behind it
+        hit = np.any((band_hits > 0) & (band_hits >= c.grid_hit_fraction * band_passes), axis=1)
         h, w = self._L.shape
-        if self._mark.size != h * w:
-            self._mark = np.zeros(h * w, np.int32)
-            self._stamp = 0
-        self._stamp += 1
-        out = np.empty(h * w, np.int64)
-        n = _trace_free(float(o[0]), float(o[1]), np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]),
-                        res, int(self._origin[0]), int(self._origin[1]), w, self._mark, self._stamp, out)
-        flat_free = np.sort(out[:n])
-        in_band = pts[:, 2] >= c.z_min_m
-        flat_end = (end[:, 1] - self._origin[1]) * w + (end[:, 0] - self._origin[0])
-        flat_hit = np.unique(flat_end[in_band])
-        flat_floor = np.unique(flat_end[~in_band])
-        flat_free = np.setdiff1d(np.union1d(flat_free, flat_floor), flat_hit, assume_unique=True)
+        flat = (seen // bw + lo[1] - self._origin[1]) * w + (seen % bw + lo[0] - self._origin[0])
+        flat_hit, flat_free = flat[hit], flat[~hit]
+        # a free cell counts one miss per ray through it, up to grid_misses_per_node: one clear look
+        # through a doorway undoes what noisy far views put into its edge cells
+        misses = np.clip(passes[seen[~hit]].sum(axis=1), 1, c.grid_misses_per_node)
         L, K = self._L.reshape(-1), self._known.reshape(-1)
-        L[flat_free] = np.maximum(L[flat_free] + self._miss, self._lo)
+        L[flat_free] = np.maximum(L[flat_free] + self._miss * misses, self._lo)
         L[flat_hit] = np.minimum(L[flat_hit] + self._hit, self._hi)
-        K[flat_free] = True
-        K[flat_hit] = True
+        K[flat] = True
         self.nodes += 1
         return len(pts)
 

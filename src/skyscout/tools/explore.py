@@ -345,6 +345,8 @@ def _write_files(run: RunFolder, stack: NavStack, mission: Mission, grid: Any, f
         for t, name, ms in stack.timings:
             w.writerow([f"{t:.3f}", name, f"{ms:.4f}"])
     save_map_server(ground_truth_grid(gt_slice), p / "groundtruth_map")
+    if stack.grid is not None:  # the planner's own grid at the end: what the last frontiers and routes saw
+        save_map_server(stack.grid, p / "planner_grid")
     if grid is not None:
         save_map_server(grid, p / "map")
         save_grid_png(grid, p / "map.png")
