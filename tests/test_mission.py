@@ -19,7 +19,8 @@ from skyscout.geometry import R_BODY_OPTICAL, make_T
 from skyscout.planning.route import RouteCheck, clearance_at, grid_route
 from skyscout.report.rerun_log import RERUN_AVAILABLE
 from skyscout.slam.grid2d import ProjectedGrid
-from skyscout.slam.mapping import CellState, OccupancyGrid2D
+from skyscout.metrics.maps import align_grid
+from skyscout.slam.mapping import CellState, OccupancyGrid2D, load_map_server
 
 SMALL_ROOM = {  # 5 x 4 m, one crate: a mission that finishes in about a minute of flight
     "name": "small-room",
@@ -57,6 +58,11 @@ def test_groundtruth_mission_explores_a_small_room_and_lands_home(tmp_path: Path
         assert key in on_disk, key
     html = (run / "report.html").read_text()
     assert "data:image/png;base64" in html
+    # the planner's own grid reads back, and where it and the final map both know a cell they mostly agree
+    planner, final = load_map_server(run / "planner_grid.yaml"), load_map_server(run / "map.yaml")
+    both = align_grid(planner, final).data, final.data
+    known = (both[0] != CellState.UNKNOWN) & (both[1] != CellState.UNKNOWN)
+    assert known.sum() > 1000 and np.mean(both[0][known] == both[1][known]) > 0.9
     if RERUN_AVAILABLE:  # the recording holds every stream a user scrubs through
         data = rrd.read_bytes()
         for entity in ("world/camera/image/rgb", "world/camera/image/depth", "world/map", "world/path/true",
