@@ -111,12 +111,14 @@ class MapConfig(_Block):
     # the camera: a place counts as explored once the vehicle has been near enough to map its surfaces
     # densely, not when a 4 m ray has grazed it
     grid_range_m: float = Field(3.0, gt=0.0)
-    # ... and decides each cell per node from the evidence in height slabs of grid_slab_m: an obstacle
-    # where, in some slab of the band, its end points are >= grid_hit_fraction x the rays crossing it
-    # there (0: any end point in the band, the rule before; docs/planning.md "Doorways")
+    # ... and decides each cell per node: grid_hit_fraction 0 (default): an obstacle when any end point in the
+    # band lies in it, one miss per node otherwise. Optional (docs/planning.md "Doorways"): an obstacle where,
+    # in some height slab of grid_slab_m, its end points are >= grid_hit_fraction x the rays crossing it
+    # there, and up to grid_misses_per_node misses per node: doors map as wide as they are, but a table top
+    # seen at grazing angles from the flight height is lost (31 of 384 cells kept; tested), so it is off
     grid_slab_m: float = Field(0.25, gt=0.0)
-    grid_hit_fraction: float = Field(1.0, ge=0.0)
-    grid_misses_per_node: int = Field(4, ge=1)  # a free cell's log-odds step: one miss per ray, at most this
+    grid_hit_fraction: float = Field(0.0, ge=0.0)
+    grid_misses_per_node: int = Field(1, ge=1)
     prob_hit: float = Field(0.7, gt=0.5, lt=1.0)  # OctoMap default
     prob_miss: float = Field(0.4, gt=0.0, lt=0.5)  # OctoMap default
     clamping_min: float = Field(0.1192, gt=0.0, lt=0.5)  # OctoMap default
