@@ -75,7 +75,9 @@ class ProjectedGrid:
         self._L = np.zeros((0, 0), np.float32)
         self._origin = np.zeros(2, np.int64)  # cell index (col, row) of L[0, 0] on the global lattice
         self._known = np.zeros((0, 0), bool)
-        self._n_slabs = 1 + max(1, math.ceil((c.z_max_m - c.z_min_m) / c.grid_slab_m - 1e-9))
+        # slab 0 below the band, then the band's slabs (one when any end point is a hit: slabs do not matter)
+        slabs = math.ceil((c.z_max_m - c.z_min_m) / c.grid_slab_m - 1e-9) if c.grid_hit_fraction > 0 else 1
+        self._n_slabs = 1 + max(1, slabs)
         self.nodes = 0
 
     def clear(self) -> None:
