@@ -55,7 +55,7 @@ class MissionCounters:
     failures: list[dict] = field(default_factory=list)  # every give-up: goal, why, time
     # frontiers left when exploration ended, each {goal_xy, size_m, status, why}: status "abandoned" (failed
     # explore.max_attempts times), "unreachable" (no route with the minimum clearance, or occupied voxels at
-    # its goal, §4.5) or "reachable" (a route exists to some of its cells: exploration is not complete)
+    # its goal, §4.5) or "reachable" (a route ends within goal_reached_m of some of its cells: not complete)
     frontiers_left: list[dict] = field(default_factory=list)
 
     @property
@@ -254,7 +254,11 @@ class Mission:
                 self._near_only += 1  # frontiers remain only next to the last goal: look again once more
                 self.selector.last_goal_xy_m = None
                 return
-            frontiers_left = self._frontiers_left(fr, has_route if self.stack.grid is not None else None)
+            def comes_near(cell_xy: np.ndarray) -> bool:  # a route ends within goal_reached_m of the cell
+                has_route(cell_xy)  # builds the RouteCheck once
+                return routes[0].nearest_reached(cell_xy, self.config.goal_reached_m) is not None
+
+            frontiers_left = self._frontiers_left(fr, comes_near if self.stack.grid is not None else None)
             if routes and self._closer_look(t, position_m, frontiers_left, routes[0]):
                 return
             self.counters.explore_done_s = t
@@ -320,7 +324,8 @@ class Mission:
 
     def _frontiers_left(self, fr: object, has_route: Callable[[np.ndarray], bool] | None) -> list[dict]:
         """What each frontier still there at the end is: abandoned (failed max_attempts times, with the give-up
-        reasons), unreachable (occupied voxels, §4.5, or no route with the minimum clearance) or reachable."""
+        reasons), unreachable (occupied voxels, §4.5, or no route with the minimum clearance to within
+        goal_reached_m of any of its cells: ``has_route``) or reachable."""
         sel, out = self.selector, []
         z = self.config.takeoff_altitude_m
         r = self.stack.settings.explore.unreachable_radius_m
@@ -341,7 +346,7 @@ class Mission:
                 entry.update(status="unreachable",
                              why=f"no route with {self.config.route_min_clearance_m:.3g} m clearance")
             else:
-                entry.update(status="reachable", why="some of its cells have a route, none was chosen")
+                entry.update(status="reachable", why="a route comes near some of its cells; none was chosen")
             out.append(entry)
         return out
 
