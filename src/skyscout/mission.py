@@ -345,6 +345,10 @@ class Mission:
             elif has_route is not None and not any(has_route(p) for p in f.cells_xy_m()[::4]):
                 entry.update(status="unreachable",
                              why=f"no route with {self.config.route_min_clearance_m:.3g} m clearance")
+            elif any(np.hypot(*(np.asarray(goal) - g)) <= r for g in self._looked_at):
+                # looked at from close by (_closer_look) and still with no route for the selector
+                entry.update(status="unreachable", why=f"no route with {self.config.route_min_clearance_m:.3g} m "
+                                                       "clearance after a closer look")
             else:
                 entry.update(status="reachable", why="a route comes near some of its cells; none was chosen")
             out.append(entry)
