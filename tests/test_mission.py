@@ -13,10 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from scipy.ndimage import distance_transform_edt
 
 from skyscout.errors import InputError
 from skyscout.geometry import R_BODY_OPTICAL, make_T
-from skyscout.planning.route import RouteCheck, clearance_at, grid_route
+from skyscout.planning.route import RouteCheck, grid_route
 from skyscout.report.rerun_log import RERUN_AVAILABLE
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.metrics.maps import align_grid
@@ -174,13 +175,15 @@ def test_every_straight_leg_of_a_route_keeps_its_clearance_through_the_gap(gap_c
     data[:, 59:61] = CellState.OCCUPIED
     data[64 - gap_cells // 2:64 + gap_cells // 2, 59:61] = CellState.FREE
     grid = OccupancyGrid2D(data, (0.0, 0.0), 0.05)
+    clearance_m = distance_transform_edt(data != CellState.OCCUPIED) * grid.resolution_m  # cell centre to centre
     for start, goal in (((1.0, 1.0), (5.0, 1.0)), ((1.0, 3.4), (5.5, 0.6)), ((1.0, 0.6), (5.0, 3.4)),
                         ((2.0, 0.6), (4.0, 0.6))):
         route = grid_route(grid, np.array(start), np.array(goal), 0.45)
         assert route is not None and np.allclose(route[-1], goal, atol=0.05)
         for a, b in zip(route[:-1], route[1:]):
             assert np.linalg.norm(b - a) <= 0.5 * np.sqrt(2) + 1e-9
-            assert clearance_at(grid, a + np.linspace(0, 1, 50)[:, None] * (b - a)).min() > 0.45
+            rc = grid.index_of(a + np.linspace(0, 1, 50)[:, None] * (b - a))
+            assert clearance_m[rc[:, 0], rc[:, 1]].min() > 0.45
 
 
 def _door_grid(door_cells: int) -> OccupancyGrid2D:

@@ -241,11 +241,14 @@ class Mission:
         z = self.config.takeoff_altitude_m
         routes: list[RouteCheck] = []
 
-        def has_route(goal_xy: np.ndarray) -> bool:  # the same open cells as _plan_route's fallback clearance
+        def route_check() -> RouteCheck:  # the same open cells as _plan_route's fallback clearance, built once
             if not routes:
                 with self.stack._timed("route"):
                     routes.append(RouteCheck(self.stack.grid, position_m[:2], self.config.route_min_clearance_m))
-            return routes[0].check(goal_xy)
+            return routes[0]
+
+        def has_route(goal_xy: np.ndarray) -> bool:
+            return route_check().check(goal_xy)
 
         sel = self.selector.select(fr, position_m[:2], lambda g: self.stack.is_reachable(g, z),
                                    has_route if self.stack.grid is not None else None)
@@ -255,8 +258,7 @@ class Mission:
                 self.selector.last_goal_xy_m = None
                 return
             def comes_near(cell_xy: np.ndarray) -> bool:  # a route ends within goal_reached_m of the cell
-                has_route(cell_xy)  # builds the RouteCheck once
-                return routes[0].nearest_reached(cell_xy, self.config.goal_reached_m) is not None
+                return route_check().nearest_reached(cell_xy, self.config.goal_reached_m) is not None
 
             frontiers_left = self._frontiers_left(fr, comes_near if self.stack.grid is not None else None)
             if routes and self._closer_look(t, position_m, frontiers_left, routes[0]):
@@ -297,12 +299,11 @@ class Mission:
         c = self.config
         if c.closer_look_m <= 0:
             return False
-        r = self.stack.settings.explore.unreachable_radius_m
         for f in frontiers_left:  # no route yet, or routable only to cells the selector did not try
             if not (f["status"] == "reachable" or f["why"].startswith("no route")):
                 continue
             goal = np.asarray(f["goal_xy"], float)
-            if any(np.hypot(*(goal - g)) <= r for g in self._looked_at):
+            if self._looked_at_near(goal):
                 continue
             self._looked_at.append(goal)
             spot = routes.nearest_reached(goal, c.closer_look_m)
@@ -321,6 +322,11 @@ class Mission:
             return True
         self._goal = None
         return False
+
+    def _looked_at_near(self, goal_xy: np.ndarray) -> bool:
+        """Was a closer look flown (or tried) for a frontier goal within unreachable_radius_m of this one?"""
+        r = self.stack.settings.explore.unreachable_radius_m
+        return any(float(np.hypot(*(goal_xy - g))) <= r for g in self._looked_at)
 
     def _frontiers_left(self, fr: object, has_route: Callable[[np.ndarray], bool] | None) -> list[dict]:
         """What each frontier still there at the end is: abandoned (failed max_attempts times, with the give-up
@@ -345,7 +351,7 @@ class Mission:
             elif has_route is not None and not any(has_route(p) for p in f.cells_xy_m()[::4]):
                 entry.update(status="unreachable",
                              why=f"no route with {self.config.route_min_clearance_m:.3g} m clearance")
-            elif any(np.hypot(*(np.asarray(goal) - g)) <= r for g in self._looked_at):
+            elif self._looked_at_near(np.asarray(goal)):
                 # looked at from close by (_closer_look) and still with no route for the selector
                 entry.update(status="unreachable", why=f"no route with {self.config.route_min_clearance_m:.3g} m "
                                                        "clearance after a closer look")

@@ -30,25 +30,11 @@ def _nearest_open(open_: np.ndarray, rc: tuple[int, int], radius: int) -> tuple[
     return int(rr[k] + r0), int(cc[k] + c0)
 
 
-def _clearance_cells(grid: OccupancyGrid2D) -> np.ndarray:
-    """(H, W) float: each cell centre's distance to the nearest OCCUPIED cell centre, in cells."""
-    return distance_transform_edt(grid.data != CellState.OCCUPIED)
-
-
 def _open_cells(grid: OccupancyGrid2D, clearance_m: float) -> np.ndarray:
     """(H, W) bool: FREE cells farther than ``clearance_m`` from every OCCUPIED cell (centre to centre)."""
-    return (grid.data == CellState.FREE) & (_clearance_cells(grid) * grid.resolution_m > clearance_m)
-
-
-def clearance_at(grid: OccupancyGrid2D, xy_m: np.ndarray) -> np.ndarray:
-    """(N,) metres from each (N, 2) world point's cell centre to the nearest OCCUPIED cell centre (0 off
-    the grid)."""
-    rc = grid.index_of(np.atleast_2d(np.asarray(xy_m, float))[:, :2])
-    h, w = grid.data.shape
-    inside = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
-    out = np.zeros(len(rc))
-    out[inside] = _clearance_cells(grid)[rc[inside, 0], rc[inside, 1]] * grid.resolution_m
-    return out
+    data = grid.data
+    return (data == CellState.FREE) & (distance_transform_edt(data != CellState.OCCUPIED) * grid.resolution_m
+                                       > clearance_m)
 
 
 def _snap_radius(clearance_m: float, resolution_m: float) -> int:
@@ -86,18 +72,11 @@ class RouteCheck:
         """(2,) world x, y of the cell with a route nearest ``xy_m``, within ``max_distance_m``; None if none."""
         g = self.grid
         rc = g.index_of(np.asarray(xy_m, float)[:2])[0]
-        n = int(np.ceil(max_distance_m / g.resolution_m))
-        h, w = self._reached.shape
-        r0, r1, c0, c1 = max(rc[0] - n, 0), min(rc[0] + n + 1, h), max(rc[1] - n, 0), min(rc[1] + n + 1, w)
-        rr, cc = np.nonzero(self._reached[r0:r1, c0:c1])
-        if rr.size == 0:
+        near = _nearest_open(self._reached, (int(rc[0]), int(rc[1])), int(np.ceil(max_distance_m / g.resolution_m)))
+        if near is None or np.hypot(near[0] - rc[0], near[1] - rc[1]) * g.resolution_m > max_distance_m:
             return None
-        d2 = (rr + r0 - rc[0]) ** 2 + (cc + c0 - rc[1]) ** 2
-        k = int(np.argmin(d2))
-        if d2[k] * g.resolution_m**2 > max_distance_m**2:
-            return None
-        return np.array([g.origin_xy_m[0] + (cc[k] + c0 + 0.5) * g.resolution_m,
-                         g.origin_xy_m[1] + (rr[k] + r0 + 0.5) * g.resolution_m])
+        return np.array([g.origin_xy_m[0] + (near[1] + 0.5) * g.resolution_m,
+                         g.origin_xy_m[1] + (near[0] + 0.5) * g.resolution_m])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -191,4 +170,3 @@ def _in_sight(open_: np.ndarray, cells: np.ndarray, step: int) -> list[int]:
         i = int(j[np.flatnonzero(ok)[-1]]) if ok.any() else i + 1
         keep.append(i)
     return keep or [last]
-

@@ -126,10 +126,10 @@ class ProjectedGrid:
         res = self.res
         end = np.floor(pts[:, :2] / res).astype(np.int64)  # global (col, row) of each end point
         start = np.floor(o / res).astype(np.int64)
-        self._ensure(np.minimum(end.min(axis=0), start), np.maximum(end.max(axis=0), start))
+        lo, hi = np.minimum(end.min(axis=0), start), np.maximum(end.max(axis=0), start)  # the node's cells
+        self._ensure(lo, hi)
         # per cell and height slab: the node's end points and the rays crossing it (a compiled loop), over
         # the window of cells the node touches
-        lo, hi = np.minimum(end.min(axis=0), start), np.maximum(end.max(axis=0), start)
         bw = int(hi[0] - lo[0]) + 1
         hits = np.zeros(((int(hi[1] - lo[1]) + 1) * bw, self._n_slabs), np.int32)
         passes = np.zeros_like(hits)
