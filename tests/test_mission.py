@@ -15,6 +15,7 @@ import pytest
 import yaml
 from scipy.ndimage import distance_transform_edt
 
+from skyscout.config import MissionConfig
 from skyscout.errors import InputError
 from skyscout.geometry import R_BODY_OPTICAL, make_T
 from skyscout.planning.route import RouteCheck, grid_route
@@ -200,14 +201,42 @@ def _door_grid(door_cells: int) -> OccupancyGrid2D:
 
 
 def test_the_nearest_routable_cell_to_a_frontier_behind_a_narrow_door_is_in_front_of_it() -> None:
-    grid = _door_grid(17)  # 0.85 m as mapped: no route with 0.45 m clearance through it
-    check = RouteCheck(grid, np.array([1.0, 2.0]), 0.45)
+    grid = _door_grid(17)  # 0.85 m as mapped: no route through it, as the mission checks
+    config = MissionConfig()
+    check = RouteCheck(grid, np.array([1.0, 2.0]), config.route_min_clearance_m, config.grid_erosion_m)
     behind = np.array([3.15, 2.0])
     assert not check.check(behind)
     spot = check.nearest_reached(behind, 2.0)
     assert spot is not None and check.check(spot)
     assert 2.9 < spot[0] < 3.0 and abs(spot[1] - 2.0) < 0.1  # at the door's mouth, on its axis
     assert check.nearest_reached(behind, 0.1) is None  # none that near
+
+
+@pytest.mark.parametrize("n", [17, 18, 19, 20])
+def test_a_straight_gap_of_n_cells_has_half_of_n_plus_one_cells_of_clearance_on_its_middle_line(n: int) -> None:
+    from skyscout.planning.route import cell_clearance
+
+    data = np.full((60, 40), CellState.FREE, np.int8)
+    data[:, 20:22] = CellState.OCCUPIED
+    data[30 - n // 2:30 - n // 2 + n, 20:22] = CellState.FREE  # the gap, cells 30 - n // 2 .. + n - 1
+    clearance = cell_clearance(OccupancyGrid2D(data, (0.0, 0.0), 0.05))
+    middle = clearance[30 - n // 2:30 - n // 2 + n, 20:22].max()
+    assert middle == pytest.approx((n + 1) / 2 * 0.05)  # from a jamb cell's centre, odd and even n alike
+    assert np.isinf(cell_clearance(OccupancyGrid2D(np.full((5, 5), CellState.FREE, np.int8), (0.0, 0.0), 0.05))).all()
+
+
+@pytest.mark.parametrize("n, erosion_m, passes", [(17, 0.05, False), (18, 0.05, True), (18, 0.0, False),
+                                                  (19, 0.0, True)])
+def test_the_mission_route_check_passes_a_door_exactly_as_wide_as_its_rule(n: int, erosion_m: float,
+                                                                          passes: bool) -> None:
+    # 0.45 m clearance: a true 1.0 m door maps 19-20 free cells (erosion 0 passes it, 0.9 m = 18 does not);
+    # the mission's map erodes a door's jambs by up to one cell, so it passes 18 mapped cells and not 17
+    grid = _door_grid(n)
+    check = RouteCheck(grid, np.array([1.0, 2.0]), MissionConfig().route_min_clearance_m, erosion_m)
+    assert check.check(np.array([3.15, 2.0])) is passes
+    route = grid_route(grid, np.array([1.0, 2.0]), np.array([3.15, 2.0]), MissionConfig().route_min_clearance_m,
+                       erosion_m=erosion_m)
+    assert (route is not None) is passes
 
 
 def _dilation_wavefront(open_: np.ndarray, g: tuple[int, int]) -> np.ndarray:

@@ -1,6 +1,6 @@
 """The planner's 2-D grid (slam.grid2d) on depth ray-cast from boxes with the simulator's stereo noise: how
-wide a door maps, and that thin and low obstacles stay obstacles, under the default rule and the optional
-majority rule (docs/planning.md "Doorways")."""
+wide a door maps, and that thin and low obstacles stay obstacles, under the default span rule and the
+any-hit rule (docs/planning.md "Doorways")."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ _F = 120 / math.tan(math.radians(CameraConfig().fovy_deg) / 2)
 K_HALF = CameraIntrinsics(320, 240, _F, _F, 159.5, 119.5)
 _SIGMA_PER_Z2 = CameraConfig().subpixel / (2 * _F * CameraConfig().baseline_m)  # sim.sensors: z^2 sub / (f b)
 FLOOR: Box = ((-6.0, -6.0, -0.1), (6.0, 8.0, 0.0))
-MAJORITY = MapConfig(grid_hit_fraction=1.0, grid_misses_per_node=4)  # the optional rule
+ANY_HIT = MapConfig(grid_hit_fraction=0.0)  # every end point in the band is a hit (the rule before the span rule)
 
 
 def map_boxes(boxes: list[Box], poses: list[tuple[float, float, float]], *configs: MapConfig,
@@ -57,22 +57,24 @@ _CORRIDOR += [(0.0, y, math.radians(90)) for y in (0.4, 0.7, 1.5, 2.0)]
 
 
 @pytest.mark.parametrize("centre_x_m, true_cells", [(0.0, 20), (0.025, 19)])  # jambs on / between cell edges
-def test_a_1_0_m_door_seen_from_the_corridor_maps_as_wide_as_it_is_only_under_the_majority_rule(centre_x_m: float, true_cells: int) -> None:
+def test_a_1_0_m_door_seen_from_the_corridor_keeps_the_cells_wholly_inside_it_free_under_the_span_rule(
+        centre_x_m: float, true_cells: int) -> None:
     scene = door_wall(1.0, centre_x_m) + [((-6.0, -1.2, 0.0), (6.0, -1.0, 2.7)), ((-6.0, 5.0, 0.0), (6.0, 5.2, 2.7)),
                                           FLOOR]
     across = {}
-    # the optional majority rule, and the default: any end point in the band is a hit, one miss per node
-    grids = map_boxes(scene, _CORRIDOR, MAJORITY, MapConfig())
-    for fraction, grid in zip((1.0, 0.0), grids):
+    grids = map_boxes(scene, _CORRIDOR, MapConfig(), ANY_HIT)
+    for name, grid in zip(("span", "any"), grids):
         row = _row(grid, 1.1, centre_x_m - 0.8, centre_x_m + 0.8)
-        across[fraction] = int((row == CellState.FREE).sum())
+        across[name] = int((row == CellState.FREE).sum())
         # the jambs stay walls: the first cells beyond the free run are occupied on both sides
         free = np.flatnonzero(row == CellState.FREE)
         assert row[free[0] - 1] == CellState.OCCUPIED and row[free[-1] + 1] == CellState.OCCUPIED
         assert np.all(row[free[0]:free[-1] + 1] == CellState.FREE)  # one run: no hole, no island
-    # cells wholly inside the opening are free; by default noisy jamb points erode 1-2 of them
-    assert across[1.0] == true_cells
-    assert across[0.0] <= true_cells - 1
+    # 19 cells lie wholly inside the opening at both alignments (a 20th only when the jambs are on cell
+    # edges): the span rule keeps those free and never maps the door wider than it is; with every band
+    # point a hit, noisy jamb points erode at least one more
+    assert 19 <= across["span"] <= true_cells
+    assert across["any"] <= 18
 
 
 @pytest.mark.parametrize("distance_m", [1.5, 2.5])
@@ -82,27 +84,27 @@ def test_thin_poles_and_a_table_top_seen_head_on_stay_obstacles_under_either_rul
     for width_m, offset_m in ((0.03, 0.0), (0.03, 0.015)):  # a 3 cm pole on a cell edge, and inside a cell
         lo, hi = (offset_m - width_m / 2, distance_m - width_m / 2), (offset_m + width_m / 2, distance_m + width_m / 2)
         for grid in map_boxes([FLOOR, back, ((lo[0], lo[1], 0.0), (hi[0], hi[1], 2.0))], poses, MapConfig(),
-                              MAJORITY):
+                              ANY_HIT):
             near = _row(grid, distance_m, lo[0] - 0.025, hi[0] + 0.025)
             assert (near == CellState.OCCUPIED).any()  # the cell holding the pole (or most of it)
     # a table top at 0.70-0.75 m (below the camera, in the band): its near edge is an obstacle, all along
     table = ((-0.6, distance_m, 0.70), (0.6, distance_m + 0.8, 0.75))
-    for grid in map_boxes([FLOOR, back, table], poses, MapConfig(), MAJORITY):
+    for grid in map_boxes([FLOOR, back, table], poses, MapConfig(), ANY_HIT):
         edge = _row(grid, distance_m + 0.01, -0.55, 0.55)
         assert np.mean(edge == CellState.OCCUPIED) > 0.9
 
 
-def test_a_table_flown_around_stays_an_obstacle_by_default_and_the_majority_rule_loses_it() -> None:
+def test_a_table_flown_around_stays_an_obstacle_under_the_span_rule() -> None:
     # a 1.2 x 0.8 m table top at 0.70-0.75 m on four legs in a 4 x 6 m room, seen from the flight height
-    # (1 m) all around, as in doors-1.2 seed 2, where the majority rule let the vehicle stop 9 times at it
+    # (1 m) all around: rays grazing over the top cross its cells above its points, so they do not outvote
+    # them (a rule counting every ray through a cell lost the top, and the vehicle stopped 9 times at it)
     table = ((1.0, 4.2, 0.70), (2.2, 5.0, 0.75))
     legs = [((x, y, 0.0), (x + 0.05, y + 0.05, 0.70)) for x in (1.0, 2.15) for y in (4.2, 4.95)]
     walls = [((-1.0, -0.2, 0.0), (5.0, 0.0, 2.7)), ((-1.0, 6.1, 0.0), (5.0, 6.3, 2.7)),
              ((-0.2, 0.0, 0.0), (0.0, 6.1, 2.7)), ((4.0, 0.0, 0.0), (4.2, 6.1, 2.7))]
     poses = [(x, y, math.radians(a)) for x, y in ((1.6, 2.0), (3.2, 4.6), (1.6, 5.6), (0.5, 3.5), (2.6, 3.6))
              for a in range(0, 360, 45)]
-    default, majority = map_boxes([FLOOR, table, *legs, *walls], poses, MapConfig(), MAJORITY)
-    top = [np.mean(_row(g, y, 1.025, 2.175) == CellState.OCCUPIED) for g in (default, majority)
-           for y in np.arange(4.225, 5.0, 0.05)]
-    assert np.mean(top[:16]) > 0.95  # by default the whole top is an obstacle
-    assert np.mean(top[16:]) < 0.5  # rays grazing over it outvote its points: why the rule is off
+    span, any_hit = map_boxes([FLOOR, table, *legs, *walls], poses, MapConfig(), ANY_HIT)
+    for grid in (span, any_hit):
+        top = [np.mean(_row(grid, y, 1.025, 2.175) == CellState.OCCUPIED) for y in np.arange(4.225, 5.0, 0.05)]
+        assert np.mean(top) > 0.95

@@ -244,7 +244,8 @@ class Mission:
         def route_check() -> RouteCheck:  # the same open cells as _plan_route's fallback clearance, built once
             if not routes:
                 with self.stack._timed("route"):
-                    routes.append(RouteCheck(self.stack.grid, position_m[:2], self.config.route_min_clearance_m))
+                    routes.append(RouteCheck(self.stack.grid, position_m[:2], self.config.route_min_clearance_m,
+                                             self.config.grid_erosion_m))
             return routes[0]
 
         def has_route(goal_xy: np.ndarray) -> bool:
@@ -367,9 +368,11 @@ class Mission:
             return False
         with self.stack._timed("route"):
             # keep clear of the reactive-stop corridor where there is room, else the vehicle's own radius
-            route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_clearance_m)
+            route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_clearance_m,
+                               erosion_m=self.config.grid_erosion_m)
             if route is None:  # a doorway: the minimum clearance (docs/planning.md "Doorways")
-                route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_min_clearance_m)
+                route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_min_clearance_m,
+                                   erosion_m=self.config.grid_erosion_m)
         if route is None:
             self.routes_failed += 1
             return False

@@ -93,9 +93,9 @@ class ReactiveStopConfig(_Block):
     # mission), half_width_path_m each side of it, so a doorway the route leads through is not an obstacle;
     # "camera": the dissertation's corridor along the optical axis, half_width_m each side (docs/planning.md)
     corridor: Literal["path", "camera"] = "path"
-    # the vehicle radius (planning.vff.vehicle_radius_m 0.35) + 0.05 m: below the route's minimum clearance
-    # minus half a grid cell (mission.route_min_clearance_m: > 0.45 m, surfaces >= 0.475 m), so a wall the
-    # route keeps clear of is never inside it
+    # the vehicle radius (planning.vff.vehicle_radius_m 0.35) + 0.05 m: below what routes keep on the planner's
+    # grid (mission.route_min_clearance_m 0.45 with grid_erosion_m 0.05: route cell centres >= 0.45 m from
+    # occupied cell centres, >= 0.425 m from their edges), so a wall the route keeps clear of is never inside it
     half_width_path_m: float = Field(0.40, gt=0.0)
 
     @model_validator(mode="after")

@@ -30,11 +30,47 @@ def _nearest_open(open_: np.ndarray, rc: tuple[int, int], radius: int) -> tuple[
     return int(rr[k] + r0), int(cc[k] + c0)
 
 
-def _open_cells(grid: OccupancyGrid2D, clearance_m: float) -> np.ndarray:
-    """(H, W) bool: FREE cells farther than ``clearance_m`` from every OCCUPIED cell (centre to centre)."""
-    data = grid.data
-    return (data == CellState.FREE) & (distance_transform_edt(data != CellState.OCCUPIED) * grid.resolution_m
-                                       > clearance_m)
+def cell_clearance(grid: OccupancyGrid2D) -> np.ndarray:
+    """(H, W) metres from each cell to the nearest OCCUPIED cell centre: from its centre, or from the middle of
+    an edge it shares with a neighbour across a gap (the two cells' nearest occupied cells on either side of
+    that edge); inf on a grid without an occupied cell.
+
+    A straight gap of n free cells then has (n + 1) / 2 cells of clearance on its middle line for odd and even
+    n alike: at cell centres alone an even gap loses half a cell, though the virtual force field centres the
+    vehicle between the jambs. The edge rule does not apply along a gap (through a wall's thickness).
+    """
+    free = grid.data != CellState.OCCUPIED
+    if free.all():
+        return np.full(free.shape, np.inf)
+    d, nearest = distance_transform_edt(free, return_indices=True)
+    best = d.copy()
+    index = np.indices(free.shape, dtype=np.float64)
+    for axis in (0, 1):
+        a = tuple(slice(None, -1) if k == axis else slice(None) for k in (0, 1))
+        b = tuple(slice(1, None) if k == axis else slice(None) for k in (0, 1))
+        # free neighbours whose nearest obstacles lie strictly on either side of their shared edge
+        across = free[a] & free[b] & (nearest[axis][a] < index[axis][a]) & (nearest[axis][b] > index[axis][b])
+        mid = [index[0][a], index[1][a]]
+        mid[axis] = mid[axis] + 0.5
+        dm = np.minimum(np.hypot(mid[0] - nearest[0][a], mid[1] - nearest[1][a]),
+                        np.hypot(mid[0] - nearest[0][b], mid[1] - nearest[1][b]))
+        dm = np.where(across, dm, 0.0)
+        best[a] = np.maximum(best[a], dm)
+        best[b] = np.maximum(best[b], dm)
+    return best * grid.resolution_m
+
+
+def _open_cells(grid: OccupancyGrid2D, clearance_m: float, erosion_m: float = 0.0) -> np.ndarray:
+    """(H, W) bool: FREE cells with a point farther than ``clearance_m`` from every obstacle.
+
+    An OCCUPIED cell is taken to reach to its edge: a cell is open when ``cell_clearance`` exceeds
+    ``clearance_m`` + half a cell. On a map whose obstacles spread ``erosion_m`` into free space across a
+    gap (noise at the jambs), ``erosion_m / 2`` of that half cell is given back. On a wall, erosion 0 opens
+    the cells whose centres are farther than ``clearance_m`` from the wall's cell centres; across a gap of
+    n free cells, erosion 0 opens it when n x cell > 2 x clearance_m.
+    """
+    res = grid.resolution_m
+    return (grid.data == CellState.FREE) & (cell_clearance(grid) > clearance_m + (res - erosion_m) / 2)
 
 
 def _snap_radius(clearance_m: float, resolution_m: float) -> int:
@@ -56,9 +92,10 @@ class RouteCheck:
     (as ``grid_route`` sees them) 4-connected to the start's. ``check(goal_xy_m)`` moves the goal to the
     nearest open cell within twice the clearance, as ``grid_route`` does. One labelling per instance."""
 
-    def __init__(self, grid: OccupancyGrid2D, start_xy_m: np.ndarray, clearance_m: float = 0.35) -> None:
+    def __init__(self, grid: OccupancyGrid2D, start_xy_m: np.ndarray, clearance_m: float = 0.35,
+                 erosion_m: float = 0.0) -> None:
         self.grid = grid
-        self._open = _open_cells(grid, clearance_m)
+        self._open = _open_cells(grid, clearance_m, erosion_m)
         self._radius = _snap_radius(clearance_m, grid.resolution_m)
         start = _open_cell_of(grid, self._open, start_xy_m, self._radius)
         labels, _ = label(self._open, structure=_CROSS)
@@ -113,9 +150,9 @@ def warmup() -> None:
 
 
 def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndarray, clearance_m: float = 0.35,
-               spacing_m: float = 0.5, max_steps: int = 4000) -> np.ndarray | None:
-    """(K, 2) world x, y sub-goals from start to goal through FREE cells farther than ``clearance_m`` from
-    any OCCUPIED cell, centre to centre (unknown cells are not entered); None when the goal cannot be reached that way.
+               spacing_m: float = 0.5, max_steps: int = 4000, erosion_m: float = 0.0) -> np.ndarray | None:
+    """(K, 2) world x, y sub-goals from start to goal through FREE cells with more than ``clearance_m`` to
+    every obstacle (``_open_cells``; unknown cells are not entered); None when the goal cannot be reached that way.
 
     Start and goal are moved to the nearest open cell within twice the clearance (a vehicle hugging a
     wall, a frontier cell next to unknown space). Points are at most ``spacing_m`` apart along the route,
@@ -123,7 +160,7 @@ def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndar
     """
     data = grid.data
     res = grid.resolution_m
-    open_ = _open_cells(grid, clearance_m)
+    open_ = _open_cells(grid, clearance_m, erosion_m)
     h, w = data.shape
     radius = _snap_radius(clearance_m, res)
     s = _open_cell_of(grid, open_, start_xy_m, radius)

@@ -111,13 +111,11 @@ class MapConfig(_Block):
     # the camera: a place counts as explored once the vehicle has been near enough to map its surfaces
     # densely, not when a 4 m ray has grazed it
     grid_range_m: float = Field(3.0, gt=0.0)
-    # ... and decides each cell per node: grid_hit_fraction 0 (default): an obstacle when any end point in the
-    # band lies in it, one miss per node otherwise. Optional (docs/planning.md "Doorways"): an obstacle where,
-    # in some height slab of grid_slab_m, its end points are >= grid_hit_fraction x the rays crossing it
-    # there, and up to grid_misses_per_node misses per node: doors map as wide as they are, but a table top
-    # seen at grazing angles from the flight height is lost (31 of 384 cells kept; tested), so it is off
-    grid_slab_m: float = Field(0.25, gt=0.0)
-    grid_hit_fraction: float = Field(0.0, ge=0.0)
+    # ... and decides each cell per node (docs/planning.md "Doorways"): an obstacle where its end points in
+    # the band are >= grid_hit_fraction x the rays crossing it within the height span of those points (0: any
+    # end point), free otherwise, with up to grid_misses_per_node misses: a 1.0 m door maps 19 cells wide
+    # (any end point: 18), a table top seen at grazing angles stays an obstacle (tested)
+    grid_hit_fraction: float = Field(0.5, ge=0.0)
     grid_misses_per_node: int = Field(1, ge=1)
     prob_hit: float = Field(0.7, gt=0.5, lt=1.0)  # OctoMap default
     prob_miss: float = Field(0.4, gt=0.0, lt=0.5)  # OctoMap default

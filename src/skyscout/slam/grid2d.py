@@ -3,7 +3,8 @@
 Projecting the whole OctoMap costs a Python loop over its leaves (seconds on a room-sized map), too slow
 to replan every second. This grid is updated per node instead, in the OctoMap's cell lattice: every point
 of a node cloud casts a 2-D ray from the camera; the cells it crosses are observed free, and its end cell
-is occupied when the point lies in the flight-height band (free when below it: the floor). Log-odds with
+is occupied when the point lies in the flight-height band (free when below it: the floor) unless, in the
+same node, more rays cross the cell at the heights of its points (``MapConfig.grid_hit_fraction``). Log-odds with
 the OctoMap's hit/miss probabilities and clamping. After a loop closure it is rebuilt from the corrected
 node poses. The final map of a run is still projected from the OctoMap (``mapping.project_grid``).
 """
@@ -26,26 +27,34 @@ def _logodds(p: float) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
-def _slab_evidence(ox: float, oy: float, oz: float, px: np.ndarray, py: np.ndarray, pz: np.ndarray, res: float,
-                   c0: int, r0: int, w: int, z_min: float, slab_m: float, hits: np.ndarray,
+def _span_evidence(ox: float, oy: float, oz: float, px: np.ndarray, py: np.ndarray, pz: np.ndarray, res: float,
+                   c0: int, r0: int, w: int, z_min: float, hits: np.ndarray, span_passes: np.ndarray,
                    passes: np.ndarray) -> None:
-    """Per cell and height slab, the end points (``hits``) and the rays crossing it (``passes``) of one node.
+    """Per cell, one node's band end points (``hits``), the rays crossing it within the height span of
+    those end points (``span_passes``) and all rays crossing it or ending there below the band (``passes``).
 
     Rays (ox, oy, oz) -> (px[i], py[i], pz[i]) are sampled every half cell in x, y; a crossed cell counts a
-    ray once, at the slab of the ray's height where it enters, its end cell excluded. Slab 0 holds what is
-    below ``z_min`` (the floor), slabs 1.. the band in ``slab_m`` steps (the last one open above). ``hits``
-    and ``passes`` are (cells, slabs) int32 over the window of ``w`` columns from global cell (c0, r0),
-    added to.
+    ray once, at the height where it enters, its end cell excluded. The arrays are (cells,) int32 over the
+    window of ``w`` columns from global cell (c0, r0), added to.
     """
     half = 0.5 * res
-    n_slabs = hits.shape[1]
+    n = hits.size
+    z_lo = np.full(n, np.inf)
+    z_hi = np.full(n, -np.inf)
+    ends = np.empty(px.size, np.int64)
+    for i in range(px.size):  # the end points first: each cell's height span of hits
+        end = (int(math.floor(py[i] / res)) - r0) * w + (int(math.floor(px[i] / res)) - c0)
+        ends[i] = end
+        if pz[i] >= z_min:
+            hits[end] += 1
+            z_lo[end] = min(z_lo[end], pz[i])
+            z_hi[end] = max(z_hi[end], pz[i])
+        else:
+            passes[end] += 1  # the floor: free evidence
     for i in range(px.size):
         dx, dy, dz = px[i] - ox, py[i] - oy, pz[i] - oz
-        length = math.sqrt(dx * dx + dy * dy)
-        inv = 1.0 / max(length, 1e-9)
-        end = (int(math.floor(py[i] / res)) - r0) * w + (int(math.floor(px[i] / res)) - c0)
-        s_end = 0 if pz[i] < z_min else min(1 + int((pz[i] - z_min) / slab_m), n_slabs - 1)
-        hits[end, s_end] += 1
+        inv = 1.0 / max(math.sqrt(dx * dx + dy * dy), 1e-9)
+        end = ends[i]
         last = -1
         k = 0
         while True:
@@ -57,9 +66,10 @@ def _slab_evidence(ox: float, oy: float, oz: float, px: np.ndarray, py: np.ndarr
             if f == last or f == end:
                 continue
             last = f
+            passes[f] += 1
             z = oz + frac * dz
-            s = 0 if z < z_min else min(1 + int((z - z_min) / slab_m), n_slabs - 1)
-            passes[f, s] += 1
+            if z_lo[f] <= z <= z_hi[f]:
+                span_passes[f] += 1
 
 
 class ProjectedGrid:
@@ -75,9 +85,6 @@ class ProjectedGrid:
         self._L = np.zeros((0, 0), np.float32)
         self._origin = np.zeros(2, np.int64)  # cell index (col, row) of L[0, 0] on the global lattice
         self._known = np.zeros((0, 0), bool)
-        # slab 0 below the band, then the band's slabs (one when any end point is a hit: slabs do not matter)
-        slabs = math.ceil((c.z_max_m - c.z_min_m) / c.grid_slab_m - 1e-9) if c.grid_hit_fraction > 0 else 1
-        self._n_slabs = 1 + max(1, slabs)
         self.nodes = 0
 
     def clear(self) -> None:
@@ -128,26 +135,26 @@ class ProjectedGrid:
         start = np.floor(o / res).astype(np.int64)
         lo, hi = np.minimum(end.min(axis=0), start), np.maximum(end.max(axis=0), start)  # the node's cells
         self._ensure(lo, hi)
-        # per cell and height slab: the node's end points and the rays crossing it (a compiled loop), over
-        # the window of cells the node touches
+        # per cell: the node's end points in the band, the rays crossing it at those points' heights, and
+        # all rays crossing it (a compiled loop), over the window of cells the node touches
         bw = int(hi[0] - lo[0]) + 1
-        hits = np.zeros(((int(hi[1] - lo[1]) + 1) * bw, self._n_slabs), np.int32)
-        passes = np.zeros_like(hits)
-        _slab_evidence(float(o[0]), float(o[1]), float(T[2, 3]), np.ascontiguousarray(pts[:, 0]),
+        hits = np.zeros((int(hi[1] - lo[1]) + 1) * bw, np.int32)
+        span_passes, passes = np.zeros_like(hits), np.zeros_like(hits)
+        _span_evidence(float(o[0]), float(o[1]), float(T[2, 3]), np.ascontiguousarray(pts[:, 0]),
                        np.ascontiguousarray(pts[:, 1]), np.ascontiguousarray(pts[:, 2]), res, int(lo[0]), int(lo[1]),
-                       bw, c.z_min_m, c.grid_slab_m, hits, passes)
-        seen = np.flatnonzero(hits.any(axis=1) | passes.any(axis=1))
-        band_hits, band_passes = hits[seen, 1:], passes[seen, 1:]  # slab 0 (the floor) is free evidence
-        # an obstacle where, in some slab of the band, end points are at least grid_hit_fraction of the
-        # rays crossing there: noise that spills a few jamb points into a doorway's edge cell is outvoted
-        # by the rays through the doorway at the same height; a surface stops the rays behind it
-        hit = np.any((band_hits > 0) & (band_hits >= c.grid_hit_fraction * band_passes), axis=1)
+                       bw, c.z_min_m, hits, span_passes, passes)
+        seen = np.flatnonzero((hits > 0) | (passes > 0))
+        # an obstacle where the end points are at least grid_hit_fraction of the rays crossing the cell at
+        # their own heights: jamb points that noise spills into a doorway's edge cell are outvoted by the rays
+        # through the doorway at those heights; a surface stops the rays behind it, and rays grazing over a
+        # table top cross its cells above its points
+        hit = (hits[seen] > 0) & (hits[seen] >= c.grid_hit_fraction * span_passes[seen])
         h, w = self._L.shape
         flat = (seen // bw + lo[1] - self._origin[1]) * w + (seen % bw + lo[0] - self._origin[0])
         flat_hit, flat_free = flat[hit], flat[~hit]
         # a free cell counts one miss per ray through it, up to grid_misses_per_node: one clear look
         # through a doorway undoes what noisy far views put into its edge cells
-        misses = np.clip(passes[seen[~hit]].sum(axis=1), 1, c.grid_misses_per_node)
+        misses = np.clip(passes[seen[~hit]], 1, c.grid_misses_per_node)
         L, K = self._L.reshape(-1), self._known.reshape(-1)
         L[flat_free] = np.maximum(L[flat_free] + self._miss * misses, self._lo)
         L[flat_hit] = np.minimum(L[flat_hit] + self._hit, self._hi)
