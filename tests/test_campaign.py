@@ -248,3 +248,11 @@ def test_the_doorway_campaign_spec_flies_every_doorway_layout(tmp_path: Path) ->
     assert len(tasks) == 19 and names == {s for s in builtin_scenes() if s.startswith("door")}
     assert sum(t.run_id.startswith("doors-1.2--") for t in tasks) == 5
     assert sum(t.run_id.startswith("doors-1.0--") for t in tasks) == 5
+
+
+@pytest.mark.parametrize("scene, name", [("doors-1.2", "doors-1.2"), ("room", "room"),
+                                         ("scenes/flat.v2.yaml", "flat.v2"), ("/a/lshape.yml", "lshape")])
+def test_the_report_names_a_built_in_scene_as_it_is_and_a_scene_file_by_its_stem(scene: str, name: str) -> None:
+    from skyscout.campaign.report import scene_name
+
+    assert scene_name(scene) == name  # 'doors-1.2' was reported as 'doors-1' (a file stem)

@@ -256,8 +256,8 @@ def _dilation_wavefront(open_: np.ndarray, g: tuple[int, int]) -> np.ndarray:
     return dist
 
 
-def test_wavefront_bfs_gives_the_distances_of_the_dilation_wavefront() -> None:
-    from skyscout.planning.route import _wavefront
+def test_least_cost_with_unit_costs_gives_the_distances_of_the_dilation_wavefront() -> None:
+    from skyscout.planning.route import _least_cost
 
     rng = np.random.default_rng(1)
     for _ in range(5):
@@ -265,13 +265,74 @@ def test_wavefront_bfs_gives_the_distances_of_the_dilation_wavefront() -> None:
         g, s = (int(rng.integers(60)), int(rng.integers(80))), (int(rng.integers(60)), int(rng.integers(80)))
         open_[g] = open_[s] = True
         ref = _dilation_wavefront(open_, g)
-        got = _wavefront(open_, g, s, 100000)
+        got = _least_cost(open_.astype(np.int32), g, s, 100000)
         assert got[s] == ref[s]
-        np.testing.assert_array_equal(got[got >= 0], ref[got >= 0])  # every distance it gives is right ...
+        settled = (got >= 0) & (got <= max(got[s], 0))
+        np.testing.assert_array_equal(got[settled], ref[settled])  # every settled distance is right ...
         if ref[s] >= 0:  # ... and it gives all of them up to the start's
             assert np.all(got[(ref >= 0) & (ref <= ref[s])] >= 0)
-        if not 0 <= ref[s] <= 4:  # a cap of 5 steps: exactly the cells within 4
-            np.testing.assert_array_equal(_wavefront(open_, g, s, 5) >= 0, (ref >= 0) & (ref <= 4))
+        if not 0 <= ref[s] <= 4:  # a cap of 5: exactly the cells within 4
+            np.testing.assert_array_equal(_least_cost(open_.astype(np.int32), g, s, 5) >= 0, (ref >= 0) & (ref <= 4))
+
+
+def test_least_cost_agrees_with_scipy_dijkstra_on_a_grid_of_costs() -> None:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    from skyscout.planning.route import _least_cost
+
+    rng = np.random.default_rng(2)
+    h, w = 30, 40
+    cost = rng.choice(np.array([0, 1, 4], np.int32), size=(h, w), p=[0.2, 0.6, 0.2])
+    g = (3, 5)
+    cost[g] = 1
+    got = _least_cost(cost, g, (-1, -1), 10**9)  # no start: the whole field
+    # edge u -> v costs cost[v]; from the goal outwards
+    idx = np.arange(h * w).reshape(h, w)
+    rows, cols, vals = [], [], []
+    for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        u = idx[max(0, -dr):h - max(0, dr), max(0, -dc):w - max(0, dc)]
+        v = idx[max(0, dr):h - max(0, -dr) or None, max(0, dc):w - max(0, -dc) or None]
+        ok = (cost.ravel()[u.ravel()] > 0) & (cost.ravel()[v.ravel()] > 0)
+        rows += list(u.ravel()[ok]); cols += list(v.ravel()[ok]); vals += list(cost.ravel()[v.ravel()[ok]])
+    ref = dijkstra(coo_matrix((vals, (rows, cols)), shape=(h * w, h * w)).tocsr(), indices=idx[g])
+    ref = np.where(np.isfinite(ref), ref, -1).reshape(h, w)
+    np.testing.assert_array_equal(got, ref.astype(np.int64))
+
+
+def _two_rooms() -> OccupancyGrid2D:
+    """8 x 4 m at 5 cm: two rooms split by a wall at x = 4 m with a 1.0 m door at y 1.5-2.5 m, a 0.4 m pillar
+    in the first room between the start and the door."""
+    data = np.full((80, 160), CellState.FREE, np.int8)
+    data[[0, -1], :] = CellState.OCCUPIED
+    data[:, [0, -1]] = CellState.OCCUPIED
+    data[:, 80:82] = CellState.OCCUPIED
+    data[30:50, 80:82] = CellState.FREE
+    data[36:44, 40:48] = CellState.OCCUPIED  # a pillar at x 2.0-2.4, y 1.8-2.2
+    return OccupancyGrid2D(data, (0.0, 0.0), 0.05)
+
+
+def test_a_route_through_a_door_keeps_the_preferred_clearance_everywhere_but_in_the_door() -> None:
+    from skyscout.planning.route import cell_clearance
+
+    grid = _two_rooms()
+    clearance = cell_clearance(grid)
+    start, goal = np.array([1.0, 2.0]), np.array([7.0, 1.0])
+
+    def clearance_along(route: np.ndarray) -> tuple[float, float]:
+        pts = np.vstack([a + np.linspace(0, 1, 20)[:, None] * (b - a) for a, b in zip(route[:-1], route[1:])])
+        rc = grid.index_of(pts)
+        c = clearance[rc[:, 0], rc[:, 1]]
+        away = np.abs(pts[:, 0] - 4.05) > 0.7  # outside the door and its mouth
+        return float(c.min()), float(c[away].min())
+
+    graded = grid_route(grid, start, goal, 0.45, preferred_clearance_m=0.55)
+    least = grid_route(grid, start, goal, 0.45)
+    assert graded is not None and least is not None
+    in_door, away = clearance_along(graded)
+    assert in_door > 0.45 and away > 0.55  # the least clearance only where the door asks for it
+    assert clearance_along(least)[1] < 0.55  # a route at the least clearance hugs the pillar
+    assert grid_route(grid, start, goal, 0.55) is None  # the door is narrower than the preferred clearance
 
 
 def test_route_check_agrees_with_grid_route_on_open_closed_and_narrow_gaps() -> None:

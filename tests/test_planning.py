@@ -134,7 +134,7 @@ def test_slow_steady_flight_is_not_a_stall_but_a_trap_still_is():
     # ... while the symmetric trap at the same lag is still detected and escaped
     path, planner, out = fly(U_TRAP, START, GOAL, VffConfig(), max_steps=20000, follow=0.1)
     assert planner.stats.stalls >= 1 and planner.stats.escapes >= 1 and out.status is VffStatus.REACHED
-    assert ObstacleIndex(U_TRAP).nearest_m(path).min() > VffConfig().vehicle_radius_m
+    assert ObstacleIndex(U_TRAP).nearest_m(path).min() >= VffConfig().waypoint_clearance_m
 
 
 @pytest.mark.parametrize("name, obstacles", [("wall", WALL), ("u_trap", U_TRAP), ("pillar", PILLAR)])
@@ -143,7 +143,7 @@ def test_gets_around_obstacles_without_collision(name, obstacles):
     path, _planner, out = fly(obstacles, START, GOAL, cfg)
     assert out.status is VffStatus.REACHED, name
     clearance = ObstacleIndex(obstacles).nearest_m(path)
-    assert clearance.min() > cfg.vehicle_radius_m, name
+    assert clearance.min() >= cfg.waypoint_clearance_m, name
     steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
     assert steps.max() <= cfg.open_step_m + 1e-9
     assert steps[clearance[:-1] < cfg.influence_radius_m].max() <= cfg.step_m + 1e-9  # near it: step_m
@@ -191,17 +191,17 @@ def test_enclosed_goal_gives_up_as_stuck():
     cfg = VffConfig(max_escape_steps=120)
     path, planner, out = fly(shell, START, GOAL, cfg)
     assert out.status is VffStatus.STUCK and planner.stats.escape_failures == 1
-    assert ObstacleIndex(shell).nearest_m(path).min() > cfg.vehicle_radius_m
+    assert ObstacleIndex(shell).nearest_m(path).min() >= cfg.waypoint_clearance_m
     again = planner.step(out.waypoint_m)
     assert again.status is VffStatus.STUCK and np.array_equal(again.waypoint_m, out.waypoint_m)
     fresh = planner.step(out.waypoint_m, (0.0, 0.0, 1.0))  # a new goal releases it
     assert fresh.status is VffStatus.MOVING
 
 
-def test_hard_limit_never_steps_into_the_vehicle_radius():
+def test_hard_limit_never_steps_closer_than_the_waypoint_clearance():
     cfg = VffConfig(repulsive_gain=0.01, escape="none")  # repulsion too weak to stop the vehicle
     path, planner, _ = fly(WALL, START, GOAL, cfg, max_steps=60)
-    assert ObstacleIndex(WALL).nearest_m(path).min() >= cfg.vehicle_radius_m
+    assert ObstacleIndex(WALL).nearest_m(path).min() >= cfg.waypoint_clearance_m
     assert planner.stats.hard_limit_hits > 0
 
 
@@ -413,3 +413,29 @@ def test_a_bad_path_is_an_input_error() -> None:
             ReactiveStop().update(frame(depth), bad)
     # without a path the camera corridor decides
     assert ReactiveStop().update(frame(wall_depth(0.4)), None).stop
+
+
+def test_a_step_towards_a_wall_ends_outside_the_stop_corridor_not_at_the_vehicle_radius():
+    # in doors-1.2 a table top on one side pushed the resultant towards the wall on the other: the 0.5 m
+    # step ended 0.37 m from the wall, inside the reactive stop's 0.40 m path corridor, and the stop fired
+    from skyscout.planning.config import PlanningConfig
+
+    wall = box((-1.0, 0.6, 0.0), (6.0, 0.7, 2.0))  # its face at y = 0.6
+    p = np.array([0.0, 0.0, 1.0])
+    direction = np.array([np.sqrt(1 - 0.46**2), 0.46, 0.0])  # 0.5 m along it ends 0.37 m from the face
+    corridor = PlanningConfig().stop.half_width_path_m
+    for clearance_m in (0.35, 0.40):
+        planner = VffPlanner(VffConfig(waypoint_clearance_m=clearance_m), ObstacleIndex(wall))
+        waypoint, step = planner._advance(p, direction, 0.5)
+        there = float(ObstacleIndex(wall).nearest_m(waypoint[None])[0])
+        assert there >= clearance_m
+        assert (there >= corridor) is (clearance_m >= corridor)  # at the vehicle radius it ends inside
+
+
+def test_a_vff_allowed_into_the_stop_corridor_is_refused_by_the_config() -> None:
+    from pydantic import ValidationError
+
+    from skyscout.planning.config import PlanningConfig
+
+    with pytest.raises(ValidationError, match="waypoint_clearance_m"):
+        PlanningConfig(vff=VffConfig(waypoint_clearance_m=0.36))

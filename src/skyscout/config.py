@@ -160,6 +160,9 @@ class MissionConfig(_Block):
     # edge cells: tests/test_projected_grid.py); routes on it give that back (a mapped 1.0 m door is 18-19 cells,
     # a 0.9 m one 16-17; an 18-cell gap passes, a 17-cell one does not)
     grid_erosion_m: float = Field(0.05, ge=0.0)
+    # a route cell with less than route_clearance_m costs this many steps: routes keep the preferred clearance
+    # except where the map has no room (one door on the way no longer brings the whole route to the minimum)
+    route_narrow_cost: int = Field(4, ge=1)
     closer_look_m: float = Field(2.0, ge=0.0)  # how far from such a frontier's goal the look may be (0: off)
     stop_hold_s: float = Field(1.0, ge=0.0)  # after a reactive stop: hold this long, then a new route
     stops_per_goal: int = Field(3, ge=1)  # reactive stops on the way to one goal before it is given up

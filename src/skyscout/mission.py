@@ -367,12 +367,12 @@ class Mission:
         if grid is None or self._goal is None:
             return False
         with self.stack._timed("route"):
-            # keep clear of the reactive-stop corridor where there is room, else the vehicle's own radius
-            route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_clearance_m,
-                               erosion_m=self.config.grid_erosion_m)
-            if route is None:  # a doorway: the minimum clearance (docs/planning.md "Doorways")
-                route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_min_clearance_m,
-                                   erosion_m=self.config.grid_erosion_m)
+            # clear of the reactive-stop corridor where there is room, the least clearance only where there is
+            # not (a door: docs/planning.md "Doorways")
+            route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_min_clearance_m,
+                               erosion_m=self.config.grid_erosion_m,
+                               preferred_clearance_m=self.config.route_clearance_m,
+                               narrow_cost=self.config.route_narrow_cost)
         if route is None:
             self.routes_failed += 1
             return False

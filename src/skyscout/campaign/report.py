@@ -62,9 +62,15 @@ def _by_experiment(spec: CampaignSpec, results: list[dict[str, Any]]) -> list[tu
     return out
 
 
+def scene_name(scene: str | None) -> str:
+    """A built-in scene's name as it is ('doors-1.2'); a scene file's stem ('flat' for 'scenes/flat.yaml')."""
+    text = str(scene or "")
+    return Path(text).stem if text.endswith((".yaml", ".yml")) else text
+
+
 def _scene_key(scene: str | None) -> str | None:
     """'room' / 'lshape' for the dissertation's scenes (also as scene files named so), else None."""
-    s = Path(str(scene or "")).stem.lower().replace("-", "").replace("_", "")
+    s = scene_name(scene).lower().replace("-", "").replace("_", "")
     return next((k for k in ("room", "lshape") if s.startswith(k)), None)
 
 
@@ -95,7 +101,7 @@ def aggregate(spec: CampaignSpec, results: list[dict[str, Any]]) -> dict[str, An
             continue
         key = _scene_key(exp.scene)
         diss = DISSERTATION.get(key or "", {})
-        row3 = {**base, "scene": Path(str(exp.scene)).stem, "estimator": exp.estimator, "height_block": exp.use_height,
+        row3 = {**base, "scene": scene_name(exp.scene), "estimator": exp.estimator, "height_block": exp.use_height,
                 "exploration_time_s": _stat([m.get("exploration_time_s") for m in ms]),
                 "explored": sum(m.get("exploration_time_s") is not None for m in ms),
                 "complete": sum(bool(m.get("complete")) for m in ms),

@@ -33,7 +33,11 @@ class VffConfig(_Block):
     repulsive_gain: float = Field(1.5, gt=0.0)  # k_r, eq. 15 (> k_a: repulsion wins at safety_radius_m)
     influence_radius_m: float = Field(1.0, gt=0.0, le=10.0)  # R, eq. 13: voxels farther exert no force
     safety_radius_m: float = Field(0.5, gt=0.0)  # r_s, eq. 14: the nearest-voxel term is 1 here
-    vehicle_radius_m: float = Field(0.35, gt=0.0)  # hard limit: a waypoint never comes closer to a voxel
+    vehicle_radius_m: float = Field(0.35, gt=0.0)  # the body's radius (r_v, docs/planning.md "Doorways")
+    # hard limit: a waypoint never comes closer to a voxel than this. The reactive stop's path corridor
+    # (planning.stop.half_width_path_m, 0.40): at r_v the VFF pushed its waypoint 0.35-0.40 m from a wall
+    # (repelled by a table top on the other side), the stop then fired on the path it was given
+    waypoint_clearance_m: float = Field(0.40, gt=0.0)
     # 2.5-D (§4.4): 0 keeps the forces horizontal (the vehicle holds its height), 1 = full 3-D
     vertical_weight: float = Field(1.0, ge=0.0, le=1.0)
     # repulsion is scaled by min(1, |g - p| / goal_relief_m) so goals near walls stay reachable
@@ -72,6 +76,9 @@ class VffConfig(_Block):
         if not self.vehicle_radius_m < self.safety_radius_m < self.influence_radius_m:
             raise ValueError("need vehicle_radius_m < safety_radius_m < influence_radius_m, got "
                              f"{self.vehicle_radius_m}, {self.safety_radius_m}, {self.influence_radius_m}")
+        if not self.vehicle_radius_m <= self.waypoint_clearance_m < self.safety_radius_m:
+            raise ValueError("need vehicle_radius_m <= waypoint_clearance_m < safety_radius_m, got "
+                             f"{self.vehicle_radius_m}, {self.waypoint_clearance_m}, {self.safety_radius_m}")
         if not self.vehicle_radius_m < self.follow_distance_m < self.influence_radius_m:
             raise ValueError("need vehicle_radius_m < follow_distance_m < influence_radius_m")
         if self.min_step_m > self.step_m:
@@ -111,3 +118,11 @@ class PlanningConfig(_Block):
     reachability: ReachabilityConfig = ReachabilityConfig()
     vff: VffConfig = VffConfig()
     stop: ReactiveStopConfig = ReactiveStopConfig()
+
+    @model_validator(mode="after")
+    def _agree(self) -> PlanningConfig:
+        # the VFF must not step where the reactive stop would stop it (docs/planning.md "Doorways")
+        if self.vff.waypoint_clearance_m < self.stop.half_width_path_m:
+            raise ValueError(f"vff.waypoint_clearance_m ({self.vff.waypoint_clearance_m}) must be >= "
+                             f"stop.half_width_path_m ({self.stop.half_width_path_m})")
+        return self

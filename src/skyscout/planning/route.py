@@ -2,13 +2,15 @@
 
 The dissertation's planner is the VFF alone (§4.5), whose known weakness is local minima. Here the VFF
 stays the local planner (it keeps the vehicle off obstacles and reacts to the newest map), but it is led
-along a breadth-first wavefront route through known free space with the vehicle's clearance, so it
-never has to escape a dead end on its own. The wavefront is a breadth-first search compiled with numba
-(linear in the cells; the dilation-per-step version it replaced was linear in cells x route length and
-gave the same distances), then a descent of the distance field from the start.
+along a least-cost route through known free space with the vehicle's clearance, so it never has to escape
+a dead end on its own. The search is Dijkstra's compiled with numba (a breadth-first wavefront when every
+cell costs one step; cells with less than the preferred clearance cost more), then a descent of the cost
+field from the start.
 """
 
 from __future__ import annotations
+
+import heapq
 
 import numba
 import numpy as np
@@ -117,85 +119,100 @@ class RouteCheck:
 
 
 @numba.njit(cache=True, nogil=True)
-def _wavefront(open_: np.ndarray, goal: tuple[int, int], start: tuple[int, int], max_steps: int) -> np.ndarray:
-    """(H, W) int32 breadth-first steps from ``goal`` through 4-connected ``open_`` cells (-1: not reached),
-    complete up to the start's distance (then it stops) and at most ``max_steps - 1``."""
-    h, w = open_.shape
-    dist = np.full((h, w), -1, np.int32)
-    queue = np.empty(h * w, np.int64)
-    head, tail = 0, 1
-    queue[0] = goal[0] * w + goal[1]
+def _least_cost(cost: np.ndarray, goal: tuple[int, int], start: tuple[int, int], max_cost: int) -> np.ndarray:
+    """(H, W) int64 least cost from ``goal`` through 4-connected cells, entering a cell costing ``cost[r, c]``
+    (int32, 0: closed); -1 where not reached. Dijkstra, final up to the start's cost (then it stops); costs of
+    ``max_cost`` or more are not reached. With every cost 1 it is the breadth-first wavefront."""
+    h, w = cost.shape
+    dist = np.full((h, w), -1, np.int64)
     dist[goal[0], goal[1]] = 0
-    while head < tail:
-        k = queue[head]
-        head += 1
+    heap = [(np.int64(0), np.int64(goal[0] * w + goal[1]))]
+    while heap:
+        d, k = heapq.heappop(heap)
         r, c = k // w, k % w
+        if d > dist[r, c]:
+            continue  # a stale entry
         if r == start[0] and c == start[1]:
             break
-        d = dist[r, c] + 1
-        if d >= max_steps:
-            continue
         for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
             rr, cc = r + dr, c + dc
-            if 0 <= rr < h and 0 <= cc < w and open_[rr, cc] and dist[rr, cc] < 0:
-                dist[rr, cc] = d
-                queue[tail] = rr * w + cc
-                tail += 1
+            if 0 <= rr < h and 0 <= cc < w and cost[rr, cc] > 0:
+                nd = d + cost[rr, cc]
+                if nd < max_cost and (dist[rr, cc] < 0 or nd < dist[rr, cc]):
+                    dist[rr, cc] = nd
+                    heapq.heappush(heap, (nd, np.int64(rr * w + cc)))
     return dist
 
 
 def warmup() -> None:
-    """Compile (or load from numba's cache) the wavefront before the mission's clock matters."""
-    _wavefront(np.ones((2, 2), bool), (0, 0), (1, 1), 10)
+    """Compile (or load from numba's cache) the route search before the mission's clock matters."""
+    _least_cost(np.ones((2, 2), np.int32), (0, 0), (1, 1), 10)
 
 
 def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndarray, clearance_m: float = 0.35,
-               spacing_m: float = 0.5, max_steps: int = 4000, erosion_m: float = 0.0) -> np.ndarray | None:
+               spacing_m: float = 0.5, max_steps: int = 4000, erosion_m: float = 0.0,
+               preferred_clearance_m: float | None = None, narrow_cost: int = 4) -> np.ndarray | None:
     """(K, 2) world x, y sub-goals from start to goal through FREE cells with more than ``clearance_m`` to
     every obstacle (``_open_cells``; unknown cells are not entered); None when the goal cannot be reached that way.
 
-    Start and goal are moved to the nearest open cell within twice the clearance (a vehicle hugging a
-    wall, a frontier cell next to unknown space). Points are at most ``spacing_m`` apart along the route,
-    each in sight of the one before through open cells (``_in_sight``).
+    With ``preferred_clearance_m``, a cell without that clearance costs ``narrow_cost`` steps: the route keeps
+    the preferred clearance wherever the map has room and the least one only where it must (a door), rather
+    than hugging every corner on the way because of one narrow place. Start and goal are moved to the nearest
+    open cell within twice the (least) clearance (a vehicle hugging a wall, a frontier cell next to unknown
+    space). Points are at most ``spacing_m`` apart along the route, each in sight
+    of the one before through cells of the clearance the route keeps there (``_in_sight``).
     """
-    data = grid.data
     res = grid.resolution_m
     open_ = _open_cells(grid, clearance_m, erosion_m)
-    h, w = data.shape
+    level = open_.astype(np.int8)  # 1: the least clearance, 2: the preferred one
+    cost = open_.astype(np.int32)
+    if preferred_clearance_m is not None and preferred_clearance_m > clearance_m:
+        wide = _open_cells(grid, preferred_clearance_m, erosion_m)
+        level[wide] = 2
+        cost[open_ & ~wide] = max(1, int(narrow_cost))
     radius = _snap_radius(clearance_m, res)
     s = _open_cell_of(grid, open_, start_xy_m, radius)
     g = _open_cell_of(grid, open_, goal_xy_m, radius)
     if s is None or g is None:
         return None
-    # wavefront from the goal: dist[r, c] = 4-connected steps to the goal through open cells
-    dist = _wavefront(open_, g, s, max_steps)
+    path = _descend(_least_cost(cost, g, s, max_steps * max(1, int(narrow_cost))), cost, s)
+    if path is None:
+        return None
+    cells = np.array(path, dtype=np.float64)
+    xy = np.column_stack([grid.origin_xy_m[0] + (cells[:, 1] + 0.5) * res,
+                          grid.origin_xy_m[1] + (cells[:, 0] + 0.5) * res])
+    return xy[_in_sight(level, cells, max(1, int(round(spacing_m / res))))]
+
+
+def _descend(dist: np.ndarray, cost: np.ndarray, s: tuple[int, int]) -> list[tuple[int, int]] | None:
+    """The cells from ``s`` to the goal (cost 0) down the least-cost field ``dist``; None when ``s`` was not
+    reached."""
     if dist[s] < 0:
         return None
-    # descend from the start
+    h, w = dist.shape
     path = [s]
     r, c = s
     while dist[r, c] > 0:
         best = None
         for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
             rr, cc = r + dr, c + dc
-            if 0 <= rr < h and 0 <= cc < w and dist[rr, cc] == dist[r, c] - 1:
+            if 0 <= rr < h and 0 <= cc < w and dist[rr, cc] >= 0 and dist[rr, cc] == dist[r, c] - cost[r, c]:
                 best = (rr, cc)
                 break
-        if best is None:  # cannot happen on a consistent wavefront
+        if best is None:  # cannot happen on a consistent field
             return None
         r, c = best
         path.append(best)
-    cells = np.array(path, dtype=np.float64)
-    xy = np.column_stack([grid.origin_xy_m[0] + (cells[:, 1] + 0.5) * res,
-                          grid.origin_xy_m[1] + (cells[:, 0] + 0.5) * res])
-    return xy[_in_sight(open_, cells, max(1, int(round(spacing_m / res))))]
+    return path
 
 
-def _in_sight(open_: np.ndarray, cells: np.ndarray, step: int) -> list[int]:
+def _in_sight(level: np.ndarray, cells: np.ndarray, step: int) -> list[int]:
     """Indices of sub-goals along the (K, 2) (row, col) path ``cells``: from each, the farthest path cell
-    at most ``step`` cells on whose straight segment (sampled every half cell) stays in ``open_`` cells.
-    The wavefront's path is a staircase; straight lines between every ``step``-th cell of it cut corners
-    (into a door's jamb), lines of sight keep the route's clearance all along."""
+    at most ``step`` cells on whose straight segment (sampled every half cell) every cell has at least the
+    clearance ``level`` (0 closed, 1 the least, 2 the preferred) of the path cells it replaces. The
+    wavefront's path is a staircase; straight lines between every ``step``-th cell of it cut corners (into a
+    door's jamb), lines of sight keep the route's clearance all along."""
+    path_level = level[cells[:, 0].astype(np.int64), cells[:, 1].astype(np.int64)]
     keep, i, last = [], 0, len(cells) - 1
     while i < last:
         j = np.arange(i + 1, min(i + step, last) + 1)
@@ -203,7 +220,9 @@ def _in_sight(open_: np.ndarray, cells: np.ndarray, step: int) -> list[int]:
         n = int(np.ceil(2 * np.abs(d).max())) + 1
         f = np.linspace(0.0, 1.0, n)
         rc = np.rint(cells[i] + f[None, :, None] * d[:, None, :]).astype(np.int64)  # (J, n, 2)
-        ok = open_[rc[..., 0], rc[..., 1]].all(axis=1)
+        need = np.minimum.accumulate(path_level[i + 1:j[-1] + 1])  # the least level of the cells i+1 .. j
+        need = np.minimum(need, path_level[i])
+        ok = (level[rc[..., 0], rc[..., 1]] >= need[:, None]).all(axis=1)
         i = int(j[np.flatnonzero(ok)[-1]]) if ok.any() else i + 1
         keep.append(i)
     return keep or [last]

@@ -260,14 +260,15 @@ class VffPlanner:
                        float(np.linalg.norm(move)), nearest, dist, stalled)
 
     def _advance(self, p: np.ndarray, direction: np.ndarray, step: float) -> tuple[np.ndarray, float]:
-        """p + step * direction / |direction|, halved while the waypoint would enter the vehicle radius."""
+        """p + step * direction / |direction|, halved while the waypoint would come closer to a voxel than
+        ``waypoint_clearance_m`` (unless it moves away from the nearest one)."""
         cfg = self.config
         norm = float(np.linalg.norm(direction))
         if norm < _TINY or step <= 0:
             return p.copy(), 0.0
         u = direction / norm
         here = float(self.obstacles.nearest_m(p[None])[0])
-        limit = cfg.vehicle_radius_m
+        limit = cfg.waypoint_clearance_m
         s = step
         shortened = False
         while s >= cfg.min_step_m - 1e-12:
