@@ -38,7 +38,7 @@ def run_once(scene: str, seed: int, estimator: str, no_height: bool, max_time: f
              runs_dir: Path, cpu: int | None = None) -> dict:
     """One mission as a subprocess; its metrics (``crashed`` etc.) plus ``whole_s``, the subprocess's wall
     time from start to exit, or ``{"error": ...}``. ``cpu``: pin the subprocess to that CPU."""
-    cmd = [sys.executable, "-m", "skyscout.cli", "explore", "--scene", scene, "--seed", str(seed), "--estimator",
+    cmd = [sys.executable, "-m", "skyscout", "explore", "--scene", scene, "--seed", str(seed), "--estimator",
            estimator, "--max-time", str(max_time), "--json", "--set", f"run.runs_dir={runs_dir}"]
     if no_height:
         cmd.append("--no-height")

@@ -1,6 +1,9 @@
 import builtins
 import os
+import subprocess
+import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
@@ -24,3 +27,19 @@ def fail_import(monkeypatch: pytest.MonkeyPatch) -> Callable[[str, str], None]:
         monkeypatch.setattr(builtins, "__import__", failing)
 
     return install
+
+
+SkyscoutCli = Callable[..., subprocess.CompletedProcess]
+
+
+@pytest.fixture(scope="session")
+def skyscout_cli() -> SkyscoutCli:
+    """``skyscout_cli(*args, cwd=..., timeout=600)``: ``python -m skyscout ARGS`` in a subprocess (the
+    installed command as a user runs it), output captured as text."""
+
+    def run(*args: str, cwd: Path | None = None, timeout: float = 600) -> subprocess.CompletedProcess:
+        env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+        return subprocess.run([sys.executable, "-m", "skyscout", *args], cwd=cwd, env=env, capture_output=True,
+                              text=True, timeout=timeout)
+
+    return run

@@ -141,7 +141,7 @@ def test_killed_campaign_resumes_and_runs_only_the_missing_runs(tmp_path: Path) 
         {"kind": "explore", "scene": "small.yaml", "estimator": "groundtruth", "runs": 3, "max_time_s": 1.0,
          "mission_report": False, "overrides": SHORT_EXPLORE}]}))
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "skyscout.cli", "campaign", str(spec), "--workers", "1", "--out", str(out),
+    cmd = [sys.executable, "-m", "skyscout", "campaign", str(spec), "--workers", "1", "--out", str(out),
            "--json"]
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     first = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -193,7 +193,7 @@ def test_malformed_spec_names_the_bad_field(exp: dict[str, Any], field: str) -> 
 def test_malformed_spec_file_gives_one_line_and_exit_2(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("experiments:\n  - kind: height-test\n    test: 3\n    runs: -4\n")
-    r = subprocess.run([sys.executable, "-m", "skyscout.cli", "campaign", str(bad)], check=False, cwd=tmp_path,
+    r = subprocess.run([sys.executable, "-m", "skyscout", "campaign", str(bad)], check=False, cwd=tmp_path,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "experiments[0].runs" in r.stderr and "Traceback" not in r.stderr
 

@@ -16,25 +16,21 @@ from skyscout.messages import GroundTruth, ImuSample, RangeSample, RgbdFrame
 from skyscout.sim.scene import load_scene
 from skyscout.sources.rosbag import BagWriter, read_bag
 from skyscout.tools.fly import recorder
+from conftest import SkyscoutCli
 
 
-def skyscout(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    return subprocess.run(
-        [sys.executable, "-m", "skyscout.cli", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
-    )
 
 
-def test_version_and_help(tmp_path):
-    r = skyscout("--version", cwd=tmp_path)
+def test_version_and_help(tmp_path, skyscout_cli: SkyscoutCli):
+    r = skyscout_cli("--version", cwd=tmp_path)
     assert r.returncode == 0 and r.stdout.startswith("skyscout 0.")
     for cmd in (["--help"], ["sim", "--help"], ["sim", "fly", "--help"], ["sim", "bench", "--help"]):
-        r = skyscout(*cmd, cwd=tmp_path)
+        r = skyscout_cli(*cmd, cwd=tmp_path)
         assert r.returncode == 0 and "Usage" in r.stdout, cmd
 
 
-def test_sim_fly_json_writes_a_run_folder(tmp_path):
-    r = skyscout("sim", "fly", "--scene", "room", "--waypoints", "2.5,3.75,1.0", "--seed", "3", "--json", cwd=tmp_path)
+def test_sim_fly_json_writes_a_run_folder(tmp_path, skyscout_cli: SkyscoutCli):
+    r = skyscout_cli("sim", "fly", "--scene", "room", "--waypoints", "2.5,3.75,1.0", "--seed", "3", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)  # one JSON object, logs on stderr
     assert out["waypoints_reached"] == 1 and out["landed"] and not out["crashed"]
@@ -63,20 +59,20 @@ def test_sim_fly_json_writes_a_run_folder(tmp_path):
         (["sim", "fly", "--bogus-flag"], "No such option"),
     ],
 )
-def test_bad_input_gives_one_line_and_exit_code_2(tmp_path, args, message):
-    r = skyscout(*args, cwd=tmp_path)
+def test_bad_input_gives_one_line_and_exit_code_2(tmp_path, args, message, skyscout_cli: SkyscoutCli):
+    r = skyscout_cli(*args, cwd=tmp_path)
     assert r.returncode == 2, r.stderr
     assert message in r.stderr
     assert "Traceback" not in r.stderr
 
 
-def test_scene_file_with_negative_wall_is_refused(tmp_path):
+def test_scene_file_with_negative_wall_is_refused(tmp_path, skyscout_cli: SkyscoutCli):
     bad = tmp_path / "bad.yaml"
     bad.write_text(
         "name: bad\nfloor: {size: [5, 5]}\nwalls:\n  - {start: [0, 0], end: [3, 0], thickness: -0.2}\n"
         "spawn: {x: 1, y: 1}\n"
     )
-    r = skyscout("sim", "fly", "--scene", str(bad), cwd=tmp_path)
+    r = skyscout_cli("sim", "fly", "--scene", str(bad), cwd=tmp_path)
     assert r.returncode == 2
     assert "walls[0].thickness" in r.stderr and "Traceback" not in r.stderr
 
@@ -111,7 +107,7 @@ def test_a_crashed_flight_exits_1_with_its_summary(tmp_path):
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, "-m", "skyscout.cli", "sim", "fly", "--scene", "room", "--waypoints",
+    r = subprocess.run([sys.executable, "-m", "skyscout", "sim", "fly", "--scene", "room", "--waypoints",
                         "-0.5,3.75,1", "--set", f"run.runs_dir={tmp_path}", "--json"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 1, r.stderr[-2000:]
@@ -142,7 +138,7 @@ def _make_run_folder(args) -> str:
 
 def test_text_output_aligns_every_key_however_long(capsys) -> None:
     """The key: value lines of a command's text output line their colons up, long keys included."""
-    from skyscout.cli import _emit
+    from skyscout.cli.options import emit as _emit
 
     _emit({"crashed": False, "loop_closures_unconfirmed": 3, "rmse_cm": {"x": 1.0}}, as_json=False)
     lines = capsys.readouterr().out.splitlines()

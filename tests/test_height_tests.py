@@ -22,7 +22,7 @@ def test_height_test_cli_runs_two_runs_of_the_first_and_last_test_and_its_json_h
     # tests 1 (flat floor) and 5 (tables under the path); test 4 flies below, all five in the 30-run experiment
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     r = subprocess.run(
-        [sys.executable, "-m", "skyscout.cli", "height-test", "--test", "1,5", "--runs", "2", "--workers", "2", "--json"],
+        [sys.executable, "-m", "skyscout", "height-test", "--test", "1,5", "--runs", "2", "--workers", "2", "--json"],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600,
     )
     assert r.returncode == 0, r.stderr

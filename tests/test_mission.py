@@ -23,6 +23,7 @@ from skyscout.report.rerun_log import RERUN_AVAILABLE
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.metrics.maps import align_grid
 from skyscout.slam.mapping import CellState, OccupancyGrid2D, load_map_server
+from conftest import SkyscoutCli
 
 SMALL_ROOM = {  # 5 x 4 m, one crate: a mission that finishes in about a minute of flight
     "name": "small-room",
@@ -36,17 +37,13 @@ SMALL_ROOM = {  # 5 x 4 m, one crate: a mission that finishes in about a minute 
 }
 
 
-def skyscout(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    return subprocess.run([sys.executable, "-m", "skyscout.cli", *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=600)
 
 
-def test_groundtruth_mission_explores_a_small_room_and_lands_home(tmp_path: Path) -> None:
+def test_groundtruth_mission_explores_a_small_room_and_lands_home(tmp_path: Path, skyscout_cli: SkyscoutCli) -> None:
     scene = tmp_path / "small.yaml"
     scene.write_text(yaml.safe_dump(SMALL_ROOM))
     rrd = tmp_path / "flight.rrd"
-    r = skyscout("explore", "--scene", str(scene), "--estimator", "groundtruth", "--max-time", "150", "--json",
+    r = skyscout_cli("explore", "--scene", str(scene), "--estimator", "groundtruth", "--max-time", "150", "--json",
                  "--set", f"run.runs_dir={tmp_path}", "--rerun", str(rrd), cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     m = json.loads(r.stdout)
@@ -78,7 +75,7 @@ def test_groundtruth_mission_explores_a_small_room_and_lands_home(tmp_path: Path
 
 
 @pytest.mark.parametrize("kind", ["missing", "no-takeoff"])
-def test_bad_scene_gives_one_line_and_exit_2(tmp_path: Path, kind: str) -> None:
+def test_bad_scene_gives_one_line_and_exit_2(tmp_path: Path, kind: str, skyscout_cli: SkyscoutCli) -> None:
     if kind == "missing":
         args, message = ["--scene", str(tmp_path / "nope.yaml")], "nope.yaml"
     else:
@@ -86,7 +83,7 @@ def test_bad_scene_gives_one_line_and_exit_2(tmp_path: Path, kind: str) -> None:
         low = dict(SMALL_ROOM, boxes=[{"centre": [1.45, 2.0, 1.0], "size": [0.2, 1.0, 2.0]}])
         (tmp_path / "low.yaml").write_text(yaml.safe_dump(low))
         args, message = ["--scene", str(tmp_path / "low.yaml")], "cannot take off"
-    r = skyscout("explore", *args, "--set", f"run.runs_dir={tmp_path}", cwd=tmp_path)
+    r = skyscout_cli("explore", *args, "--set", f"run.runs_dir={tmp_path}", cwd=tmp_path)
     assert r.returncode == 2, r.stderr[-2000:]
     assert message in r.stderr and "Traceback" not in r.stderr
 

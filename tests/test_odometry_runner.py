@@ -19,15 +19,12 @@ from skyscout.sim.scene import load_scene
 from skyscout.sim.world import Simulator, steps_per_sample
 from skyscout.sources.sim import T_body_camera
 from skyscout.tools.odometry import summarize, track_simulation
+from conftest import SkyscoutCli
 
 JSON_KEYS = {"frames", "tracked_ratio", "ate_rmse_m", "rpe_trans_m_per_s", "rpe_rot_deg_per_s", "rmse_axes", "fps",
              "resets"}
 
 
-def skyscout(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    return subprocess.run([sys.executable, "-m", "skyscout.cli", *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=300)
 
 
 def test_camera_groundtruth_is_the_pose_that_was_rendered() -> None:
@@ -78,8 +75,8 @@ def test_simulated_10_s_flight_is_tracked_under_1_cm(ten_second_flight: dict) ->
     assert np.linalg.norm(est[:, :3, 3] - gt[:, :3, 3], axis=1).max() < 0.02 * path_m
 
 
-def test_cli_json_keys_tum_files_and_evo_agreement(tmp_path: Path) -> None:
-    r = skyscout("odometry", "sim:room", "--max-frames", "60", "--json", "--set", f"run.runs_dir={tmp_path}",
+def test_cli_json_keys_tum_files_and_evo_agreement(tmp_path: Path, skyscout_cli: SkyscoutCli) -> None:
+    r = skyscout_cli("odometry", "sim:room", "--max-frames", "60", "--json", "--set", f"run.runs_dir={tmp_path}",
                  cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
@@ -114,8 +111,8 @@ def test_cli_json_keys_tum_files_and_evo_agreement(tmp_path: Path) -> None:
         (["odometry", "sim:room", "--max-frames", "0"], "Invalid value"),
     ],
 )
-def test_odometry_bad_input_exit_2(tmp_path: Path, args: list[str], message: str) -> None:
-    r = skyscout(*args, cwd=tmp_path)
+def test_odometry_bad_input_exit_2(tmp_path: Path, args: list[str], message: str, skyscout_cli: SkyscoutCli) -> None:
+    r = skyscout_cli(*args, cwd=tmp_path)
     assert r.returncode == 2, r.stderr
     assert message in r.stderr and "Traceback" not in r.stderr
 

@@ -29,7 +29,7 @@ MAP_KEYS = {"nodes", "loop_closures", "ate_rmse_m_odometry", "ate_rmse_m_optimis
 def loop_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     cwd = tmp_path_factory.mktemp("map")
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    r = subprocess.run([sys.executable, "-m", "skyscout.cli", "map", "sim:room", "--waypoints", LOOP, "--json",
+    r = subprocess.run([sys.executable, "-m", "skyscout", "map", "sim:room", "--waypoints", LOOP, "--json",
                         "--set", "slam.mapping.pixel_stride=8", "--set", f"run.runs_dir={cwd}"],
                        cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]

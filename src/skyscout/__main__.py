@@ -1,0 +1,5 @@
+"""``python -m skyscout``: the ``skyscout`` command."""
+
+from skyscout.cli import main
+
+main()
