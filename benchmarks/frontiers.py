@@ -115,7 +115,7 @@ def run_state(state: str, repeats: int, python: bool) -> None:
     results = {m: detect_frontiers(grid, robot, cfg, method=m) for m in ("wfd", "vectorised")}
     a, b = results["wfd"], results["vectorised"]
     same = len(a.frontiers) == len(b.frontiers) and all(
-        np.array_equal(p.cells, q.cells) for p, q in zip(a.frontiers, b.frontiers))
+        np.array_equal(p.cells, q.cells) for p, q in zip(a.frontiers, b.frontiers, strict=True))
     log.info("frontiers: %d kept (%d cells), %d below %.2f m dropped; reachable free cells %d; methods agree: %s",
              len(a.frontiers), sum(f.size for f in a.frontiers), a.dropped, cfg.min_frontier_size_m,
              a.reachable_cells, same)
@@ -135,7 +135,8 @@ def run_state(state: str, repeats: int, python: bool) -> None:
                  _timed(lambda: fr._vectorised(data, r0, c0, cfg.connectivity), repeats)))
     rows.append(("  grid check only", _timed(lambda: fr._check_grid(grid), repeats)))
     if python:
-        rows.append(("WFD kernel, pure Python (1 call)", _timed(lambda: fr._run_wfd(fr._wfd_python, data, r0, c0, cfg.connectivity), 1)))
+        rows.append(("WFD kernel, pure Python (1 call)",
+                     _timed(lambda: fr._run_wfd(fr._wfd_python, data, r0, c0, cfg.connectivity), 1)))
     log.info("\n%-40s %9s %9s %9s", "step", "p10 ms", "median ms", "p90 ms")
     for name, t in rows:
         log.info("%-40s %9.3f %9.3f %9.3f", name, *np.percentile(t, [10, 50, 90]))

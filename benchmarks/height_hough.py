@@ -49,7 +49,7 @@ def run(cfg: HeightConfig, flight: Flight) -> tuple[HeightEstimator, np.ndarray,
     """Replay; per-sample wall time of update_range (s), height error (m), plane-update flags."""
     est = HeightEstimator(cfg)
     times, errors, plane_updates = [], [], []
-    truth = dict(zip(flight.range_t, flight.true_height_m))
+    truth = dict(zip(flight.range_t, flight.true_height_m, strict=False))
     for m in flight.messages:
         if isinstance(m, RangeSample):
             t0 = time.perf_counter()
@@ -117,7 +117,8 @@ def ablation() -> None:
         ("baseline ransac", {"baseline": "ransac"}),
     ]
     log.info("%-37s %8s %8s %9s %9s %9s %9s %7s %10s %10s %9s %8s %8s", "variant", "rms cm", "max cm", "obj. cm",
-             "angle deg", "dist cm", "t-off cm", "no est", "tilt rms", "tilt deg", "climb cm", "edge cm", "ms/smp")  # fmt: skip
+             "angle deg", "dist cm", "t-off cm", "no est", "tilt rms", "tilt deg", "climb cm", "edge cm",
+             "ms/smp")  # fmt: skip
     for name, upd in variants:
         cfg = HeightConfig(**upd)
         est, t, err, _ = run(cfg, course)

@@ -1,7 +1,8 @@
 """The exploration mission (§5.2.2) over several seeds: Tables 3-4 figures, stall frequency, per-block time.
 
-Run: .venv/bin/python benchmarks/mission.py [--scene room | --scene doors-1.2,doors-1.0 | --scene doorways] [--runs 3] [--seed 0] [--estimator full]
-     [--no-height] [--max-time 420] [--cpu N] [--set key=value ...] [--json-out FILE]
+Run: .venv/bin/python benchmarks/mission.py [--scene room | --scene doors-1.2,doors-1.0 | --scene doorways]
+     [--runs 3] [--seed 0] [--estimator full] [--no-height] [--max-time 420] [--cpu N] [--set key=value ...]
+     [--json-out FILE]
 
 Each run is one ``skyscout explore`` (a subprocess, so runs do not share memory or JIT state); its
 ``metrics.json`` is read back. Printed: one row per run (exploration time, completeness, crash, fused-pose
@@ -49,7 +50,8 @@ def run_once(scene: str, seed: int, estimator: str, no_height: bool, max_time: f
     r = subprocess.run(cmd, check=False, capture_output=True, text=True, preexec_fn=pin)
     whole_s = time.perf_counter() - t0
     if r.returncode not in (0, 1) or not r.stdout.strip():
-        return {"seed": seed, "error": r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}"}
+        error = r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit {r.returncode}"
+        return {"seed": seed, "error": error}
     return json.loads(r.stdout) | {"whole_s": whole_s}
 
 
@@ -123,9 +125,11 @@ def _bench_scene(a: argparse.Namespace, scene: str) -> dict:
         log.info("")
         log.info("| figure | ours | dissertation | target |")
         log.info("|---|---|---|---|")
-        log.info("| exploration time (median) | %s s | %s s | <= %s s |", _fmt(statistics.median(times)) if times else "-",
-                 ref.get("exploration_time_s", "-"), TARGET.get(scene, "-"))
-        log.info("| complete (>= 95 %%) and no crash | %d/%d | %s | all |", complete, len(ok), ref.get("complete_runs", "-"))
+        log.info("| exploration time (median) | %s s | %s s | <= %s s |",
+                 _fmt(statistics.median(times)) if times else "-", ref.get("exploration_time_s", "-"),
+                 TARGET.get(scene, "-"))
+        log.info("| complete (>= 95 %%) and no crash | %d/%d | %s | all |", complete, len(ok),
+                 ref.get("complete_runs", "-"))
         log.info("| crashes | %d/%d | 0 | 0 |", sum(m["crashed"] for m in ok), len(ok))
         log.info("| exploration complete (no frontier abandoned) | %d/%d | - | all |",
                  sum(bool(m.get("exploration_complete")) for m in ok), len(ok))

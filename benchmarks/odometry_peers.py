@@ -137,7 +137,7 @@ def run_orbslam3(frames: list[RgbdFrame], K: CameraIntrinsics, vocab_path: Path)
         load_s = time.perf_counter() - t_load
         states: dict[str, int] = {}
         try:
-            for f, d in zip(frames, depths):
+            for f, d in zip(frames, depths, strict=True):
                 t0 = time.perf_counter()
                 r = slam.track_rgbd(f.rgb, d, f.t)
                 tr.elapsed_s += time.perf_counter() - t0
@@ -166,7 +166,7 @@ def run_opencv(frames: list[RgbdFrame], K: CameraIntrinsics) -> Track:
     tr = Track(frames=len(frames))
     lost = 0
     ref, T_ref = None, np.eye(4)
-    for f, g, d in zip(frames, grey, depth):
+    for f, g, d in zip(frames, grey, depth, strict=True):
         t0 = time.perf_counter()
         cur = cv2.OdometryFrame(d, g)  # (depth, image)
         odo.prepareFrame(cur)
@@ -270,7 +270,8 @@ def main(argv: list[str] | None = None) -> int:
 
         vocab_path, stats = cached_vocabulary(VocabParams(k=a.vocab_k, L=a.vocab_L, n_images=a.vocab_images))
         vocab_info = {"path": str(vocab_path), **stats,
-                      "note": "trained on MuJoCo simulator frames (not the test sequence); official ORBvoc.txt unavailable"}
+                      "note": "trained on MuJoCo simulator frames (not the test sequence); "
+                              "official ORBvoc.txt unavailable"}
         runners["orbslam3"] = lambda: run_orbslam3(frames, K, vocab_path)
 
     load_before = os.getloadavg()

@@ -4,7 +4,8 @@ dissertation's figures.
 Run: .venv/bin/python benchmarks/run_all.py [--with-missions]
 
 Default (about 10-20 min on 2 cores): simulator real-time factor, height block (Hough), F2M odometry (real
-data + a 60 s simulated flight), fusion, WFD frontiers, VFF / reachability / reactive stop, the final map's assembly (real data).
+data + a 60 s simulated flight), fusion, WFD frontiers, VFF / reachability / reactive stop, the final map's assembly
+(real data).
 ``--with-missions`` adds three full ``room`` missions (benchmarks/mission.py), about 15-25 min more.
 Not included: the GPL peers (benchmarks/odometry_peers.py, needs the ``bench`` extra) and the 30-minute
 memory flight (benchmarks/slam_memory.py).

@@ -23,7 +23,8 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     rows = []
-    for label, overrides in [("640x480 @ 30 Hz", []), ("320x240 @ 30 Hz", ["sim.camera.width=320", "sim.camera.height=240"])]:
+    cameras = [("640x480 @ 30 Hz", []), ("320x240 @ 30 Hz", ["sim.camera.width=320", "sim.camera.height=240"])]
+    for label, overrides in cameras:
         r = simulator_benchmark(args.scene, load_settings(None, overrides), args.seconds, args.repeats)
         rows.append((label, r))
     log.info("%-18s %12s %10s %11s   %s", "camera", "real-time x", "render ms", "physics us", "target")

@@ -10,8 +10,8 @@ You bring the SITL binary (built by hand from ArduPilot's sources; skyscout ship
    reads the parameters back with ``autopilot-setup`` (all must then say ``change: false``);
 3. session 1 on this boot: ``set_origin`` only (it sets the EKF origin), then closes;
 4. session 2 on the same boot: ``set_origin`` again (ArduPilot no longer echoes an origin once set),
-   readiness, arm, take off to ``--altitude`` (1 m), hover, then a vision blackout of ``--blackout`` s (no pose sent), while
-   the true state is read from SITL's SIM_STATE on a second link;
+   readiness, arm, take off to ``--altitude`` (1 m), hover, then a vision blackout of ``--blackout`` s (no pose
+   sent), while the true state is read from SITL's SIM_STATE on a second link;
 5. prints what ArduPilot did: the seconds to readiness, the failsafe's time after the last pose, the modes,
    the peak true altitude above the take-off point, the horizontal drift, whether it landed and disarmed.
 

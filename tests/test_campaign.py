@@ -212,7 +212,7 @@ def test_campaign_wide_overrides_change_the_spec_hash_not_the_run_ids() -> None:
     spec = parse_spec({"experiments": [{"kind": "height-test", "test": 3, "runs": 2, "seed": 1}]})
     before, after = expand(spec, Path("out")), expand(with_overrides(spec, ["sim.camera.rate_hz=15"]), Path("out"))
     assert [t.run_id for t in before] == [t.run_id for t in after]
-    assert all(a.spec_hash != b.spec_hash for a, b in zip(before, after))
+    assert all(a.spec_hash != b.spec_hash for a, b in zip(before, after, strict=True))
     assert all("sim.camera.rate_hz=15" in t.overrides for t in after)
     with pytest.raises(ConfigError, match="overrides"):
         with_overrides(spec, ["sim.camera.rate_hz=-1"])

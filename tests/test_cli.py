@@ -1,7 +1,6 @@
 """The command line: exit codes, JSON output, run folders, recording."""
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -16,9 +15,8 @@ from skyscout.messages import GroundTruth, ImuSample, RangeSample, RgbdFrame
 from skyscout.sim.scene import load_scene
 from skyscout.sources.rosbag import BagWriter, read_bag
 from skyscout.tools.fly import recorder
+
 from conftest import SkyscoutCli
-
-
 
 
 def test_version_and_help(tmp_path, skyscout_cli: SkyscoutCli):
@@ -30,7 +28,8 @@ def test_version_and_help(tmp_path, skyscout_cli: SkyscoutCli):
 
 
 def test_sim_fly_json_writes_a_run_folder(tmp_path, skyscout_cli: SkyscoutCli):
-    r = skyscout_cli("sim", "fly", "--scene", "room", "--waypoints", "2.5,3.75,1.0", "--seed", "3", "--json", cwd=tmp_path)
+    r = skyscout_cli("sim", "fly", "--scene", "room", "--waypoints", "2.5,3.75,1.0", "--seed", "3", "--json",
+                     cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)  # one JSON object, logs on stderr
     assert out["waypoints_reached"] == 1 and out["landed"] and not out["crashed"]
@@ -82,13 +81,14 @@ def test_recorded_bag_reads_back_with_the_same_messages(tmp_path):
     sent = []
     with BagWriter(tmp_path / "bag") as writer:
         tee = recorder(lambda m: (sent.append(m), writer.write(m)))
-        fly_waypoints(load_scene("room"), settings, np.array([[1.5, 3.75, 0.6]]), render=True, on_messages=tee, max_time_s=3)
+        fly_waypoints(load_scene("room"), settings, np.array([[1.5, 3.75, 0.6]]), render=True, on_messages=tee,
+                      max_time_s=3)
     back = list(read_bag(tmp_path / "bag"))
     kinds = {k: sum(isinstance(m, k) for m in sent) for k in (ImuSample, RangeSample, RgbdFrame, GroundTruth)}
     assert kinds[RgbdFrame] == 90 and kinds[ImuSample] == 600
     assert len(back) == len(sent)
     key = lambda m: (m.t, type(m).__name__)  # noqa: E731
-    for a, b in zip(sorted(sent, key=key), sorted(back, key=key)):
+    for a, b in zip(sorted(sent, key=key), sorted(back, key=key), strict=True):
         assert type(a) is type(b) and abs(a.t - b.t) < 1e-9
         if isinstance(a, RgbdFrame):
             assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth_m, b.depth_m)
@@ -104,8 +104,6 @@ def test_recorded_bag_reads_back_with_the_same_messages(tmp_path):
 def test_a_crashed_flight_exits_1_with_its_summary(tmp_path):
     """A flight into the wall: the summary says crashed and the exit code says so too (scripts check it)."""
     import json
-    import subprocess
-    import sys
 
     r = subprocess.run([sys.executable, "-m", "skyscout", "sim", "fly", "--scene", "room", "--waypoints",
                         "-0.5,3.75,1", "--set", f"run.runs_dir={tmp_path}", "--json"],

@@ -146,7 +146,7 @@ def test_methods_agree_and_no_cell_scanned_twice(seed: int, connectivity: int) -
     b = detect_frontiers(g, robot, cfg, method="vectorised")
     assert len(a.frontiers) == len(b.frontiers) > 3
     assert a.reachable_cells == b.reachable_cells and a.dropped == b.dropped
-    for p, q in zip(a.frontiers, b.frontiers):
+    for p, q in zip(a.frontiers, b.frontiers, strict=True):
         assert np.array_equal(p.cells, q.cells)
         assert (p.size, p.centroid_xy_m, p.centroid_cell, p.nearest_cell, p.nearest_xy_m) == (
             q.size, q.centroid_xy_m, q.centroid_cell, q.nearest_cell, q.nearest_xy_m)
@@ -166,7 +166,7 @@ def test_numba_and_pure_python_kernels_agree() -> None:
     out_jit = fr._run_wfd(fr._wfd_kernel(), data, 20, 25, 4)
     out_py = fr._run_wfd(fr._wfd_python, data, 20, 25, 4)
     assert len(out_jit[0]) > 20
-    for x, y in zip(out_jit, out_py):
+    for x, y in zip(out_jit, out_py, strict=True):
         assert np.array_equal(np.asarray(x), np.asarray(y))
 
 

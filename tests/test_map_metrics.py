@@ -21,7 +21,7 @@ from skyscout.sim.groundtruth import (
 from skyscout.sim.scene import load_scene
 from skyscout.slam.mapping import CellState, OccupancyGrid2D, OccupancyMap3D
 
-U, F, O = -1, 0, 100
+U, F, O = -1, 0, 100  # noqa: E741 - one letter each, so the grid literals below read as pictures
 
 
 def grid(rows: list[list[int]], res: float = 0.05, origin: tuple[float, float] = (0.0, 0.0)) -> OccupancyGrid2D:

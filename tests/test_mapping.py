@@ -273,7 +273,8 @@ def test_compiled_assembly_falls_back_to_octomap_and_skips_non_finite_points(cap
     empty = OccupancyMap3D()
     empty.rebuild_max_likelihood([])
     assert empty.tree.size() == 0 and len(empty.occupied_centres()) == 0
-    empty.rebuild_max_likelihood([(pose(0.0, 0.0, 1.0), np.zeros((0, 3))), (pose(1.0, 0.0, 1.0), np.full((3, 3), np.nan))])
+    empty.rebuild_max_likelihood([(pose(0.0, 0.0, 1.0), np.zeros((0, 3))),
+                                  (pose(1.0, 0.0, 1.0), np.full((3, 3), np.nan))])
     assert empty.tree.size() == 0 and empty.points_skipped == 3 and empty.points_inserted == 0
 
 

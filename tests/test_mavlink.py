@@ -17,30 +17,30 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ardupilot_fake import GUIDED, FakeArduPilot, m
-from ardupilot_fake import wait_for as _wait
 
-from skyscout.autopilot.base import Autopilot, FlightMode  # noqa: E402
-from skyscout.autopilot.mavlink import (  # noqa: E402
+from skyscout.autopilot.base import Autopilot, FlightMode
+from skyscout.autopilot.mavlink import (
     MavlinkAutopilot,
     check_connection_string,
     external_nav_of,
     load_signing_key,
     range_from_distance_sensor,
 )
-from skyscout.autopilot.mavlink_frames import (  # noqa: E402
+from skyscout.autopilot.mavlink_frames import (
     T_enu_flu_of,
     T_ned_frd_of,
     pose_enu_to_ned,
     yaw_enu_to_ned,
     yaw_ned_to_enu,
 )
-from skyscout.autopilot.params import ardupilot_parameters, parameter_table  # noqa: E402
-from skyscout.errors import AutopilotError, ConfigError  # noqa: E402
-from skyscout.geometry import euler_to_matrix, make_T, quat_wxyz_to_matrix  # noqa: E402
-from skyscout.hardware_config import MavlinkConfig  # noqa: E402
-from skyscout.messages import PoseEstimate, RangeStatus  # noqa: E402
+from skyscout.autopilot.params import ardupilot_parameters, parameter_table
+from skyscout.errors import AutopilotError, ConfigError
+from skyscout.geometry import euler_to_matrix, make_T
+from skyscout.hardware_config import MavlinkConfig
+from skyscout.messages import PoseEstimate, RangeStatus
 
+from ardupilot_fake import GUIDED, FakeArduPilot, m
+from ardupilot_fake import wait_for as _wait
 
 
 class Camera:

@@ -106,7 +106,10 @@ def test_wm_bounded_and_ltm_round_trip(tmp_path: Path) -> None:
     assert len(mem2.vocabulary) == n_words
     for i, n in snap.items():
         _same_node(mem2.node(i), n)
-    key = lambda lk: (lk.from_id, lk.to_id, lk.kind)
+
+    def key(lk):
+        return lk.from_id, lk.to_id, lk.kind
+
     assert sorted(map(key, mem2.links())) == sorted(map(key, links))
     by = {key(lk): lk for lk in links}
     for lk in mem2.links():

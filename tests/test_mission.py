@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -18,11 +15,12 @@ from scipy.ndimage import distance_transform_edt
 from skyscout.config import MissionConfig
 from skyscout.errors import InputError
 from skyscout.geometry import R_BODY_OPTICAL, make_T
+from skyscout.metrics.maps import align_grid
 from skyscout.planning.route import RouteCheck, grid_route
 from skyscout.report.rerun_log import RERUN_AVAILABLE
 from skyscout.slam.grid2d import ProjectedGrid
-from skyscout.metrics.maps import align_grid
 from skyscout.slam.mapping import CellState, OccupancyGrid2D, load_map_server
+
 from conftest import SkyscoutCli
 
 SMALL_ROOM = {  # 5 x 4 m, one crate: a mission that finishes in about a minute of flight
@@ -178,7 +176,7 @@ def test_every_straight_leg_of_a_route_keeps_its_clearance_through_the_gap(gap_c
                         ((2.0, 0.6), (4.0, 0.6))):
         route = grid_route(grid, np.array(start), np.array(goal), 0.45)
         assert route is not None and np.allclose(route[-1], goal, atol=0.05)
-        for a, b in zip(route[:-1], route[1:]):
+        for a, b in zip(route[:-1], route[1:], strict=True):
             assert np.linalg.norm(b - a) <= 0.5 * np.sqrt(2) + 1e-9
             rc = grid.index_of(a + np.linspace(0, 1, 50)[:, None] * (b - a))
             assert clearance_m[rc[:, 0], rc[:, 1]].min() > 0.45
@@ -345,7 +343,7 @@ def test_route_check_agrees_with_grid_route_on_open_closed_and_narrow_gaps() -> 
         got = [check.check(goal) for goal in goals]
         want = [grid_route(g, start, goal, clearance) is not None for goal in goals]
         assert got == want
-        far_side = [w for goal, w in zip(goals, want) if goal[0] > 3.8]
+        far_side = [w for goal, w in zip(goals, want, strict=True) if goal[0] > 3.8]
         assert any(far_side) is (g is grid and clearance == 0.35)
     assert not RouteCheck(grid, start, 0.35).check(np.array([50.0, 1.0]))  # off the grid
 
@@ -578,10 +576,10 @@ def test_frontiers_left_at_the_end_say_which_were_abandoned_and_which_are_unreac
     unreachable by the §4.5 check; the mission's verdict is then "not complete" only because of the first."""
     from types import SimpleNamespace
 
-    from test_selection import line_frontier
-
     from skyscout.config import MissionConfig, Settings
     from skyscout.mission import Mission
+
+    from test_selection import line_frontier
 
     abandoned, no_route, blocked = line_frontier(3.0, 1.0, 2.0), line_frontier(8.0, 1.0, 2.0), line_frontier(
         5.0, 4.0, 5.0)

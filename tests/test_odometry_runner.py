@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -19,6 +18,7 @@ from skyscout.sim.scene import load_scene
 from skyscout.sim.world import Simulator, steps_per_sample
 from skyscout.sources.sim import T_body_camera
 from skyscout.tools.odometry import summarize, track_simulation
+
 from conftest import SkyscoutCli
 
 JSON_KEYS = {"frames", "tracked_ratio", "ate_rmse_m", "rpe_trans_m_per_s", "rpe_rot_deg_per_s", "rmse_axes", "fps",

@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from boxes import door_wall, render_boxes
 
 from skyscout.errors import InputError
 from skyscout.messages import CameraIntrinsics, RgbdFrame
@@ -24,12 +23,14 @@ from skyscout.planning import (
     vff_forces,
 )
 
+from boxes import door_wall, render_boxes
+
 RES = 0.05
 
 
 def box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> np.ndarray:
     """Voxel centres (5 cm lattice) filling the box [lo, hi)."""
-    axes = [np.arange(a + RES / 2, b, RES) for a, b in zip(lo, hi)]
+    axes = [np.arange(a + RES / 2, b, RES) for a, b in zip(lo, hi, strict=True)]
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 

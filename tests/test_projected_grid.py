@@ -8,13 +8,14 @@ import math
 
 import numpy as np
 import pytest
-from boxes import Box, door_wall, render_boxes
 
 from skyscout.config import CameraConfig
 from skyscout.messages import CameraIntrinsics
 from skyscout.slam.config import MapConfig
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.slam.mapping import CellState, OccupancyGrid2D, depth_cloud
+
+from boxes import Box, door_wall, render_boxes
 
 # the simulator's camera at half resolution, every 2nd pixel: the same rays as 640 x 480 at stride 4
 _F = 120 / math.tan(math.radians(CameraConfig().fovy_deg) / 2)
@@ -63,7 +64,7 @@ def test_a_1_0_m_door_seen_from_the_corridor_keeps_the_cells_wholly_inside_it_fr
                                           FLOOR]
     across = {}
     grids = map_boxes(scene, _CORRIDOR, MapConfig(), ANY_HIT)
-    for name, grid in zip(("span", "any"), grids):
+    for name, grid in zip(("span", "any"), grids, strict=True):
         row = _row(grid, 1.1, centre_x_m - 0.8, centre_x_m + 0.8)
         across[name] = int((row == CellState.FREE).sum())
         # the jambs stay walls: the first cells beyond the free run are occupied on both sides

@@ -16,11 +16,11 @@ import pytest
 
 rs = pytest.importorskip("pyrealsense2", exc_type=ImportError)
 
-from skyscout.config import Settings, load_settings
-from skyscout.errors import InputError
-from skyscout.messages import CameraIntrinsics
-from skyscout.sources.frames import open_frames
-from skyscout.sources.realsense import RealsenseCamera, RealsenseFrames
+from skyscout.config import Settings, load_settings  # noqa: E402 - after the importorskip
+from skyscout.errors import InputError  # noqa: E402 - after the importorskip
+from skyscout.messages import CameraIntrinsics  # noqa: E402 - after the importorskip
+from skyscout.sources.frames import open_frames  # noqa: E402 - after the importorskip
+from skyscout.sources.realsense import RealsenseCamera, RealsenseFrames  # noqa: E402 - after the importorskip
 
 W, H, FPS, N = 64, 48, 30, 5
 DEPTH_UNITS = 0.0005  # metres per z16 unit (not the D435's 0.001, so the scale is really read)

@@ -208,9 +208,9 @@ def test_realsense_frame_conversion() -> None:
 
 def test_fly_replay_source_against_the_fake_autopilot(sim_bag, tmp_path: Path) -> None:
     """``skyscout fly --source replay:BAG --mission hover`` end to end against the fake ArduPilot."""
-    from ardupilot_fake import FakeArduPilot
-
     from skyscout.tools.fly_live import run_fly_live
+
+    from ardupilot_fake import FakeArduPilot
 
     bag_dir, _, t_live, _, _ = sim_bag
     fake = FakeArduPilot("tcp", prearm_delay_s=0.3, vision_timeout_s=0.6)
@@ -237,15 +237,15 @@ def test_fly_replay_source_against_the_fake_autopilot(sim_bag, tmp_path: Path) -
 
 
 def test_fly_cli_explore_mission_over_replay(sim_bag, tmp_path: Path) -> None:
-    from ardupilot_fake import FakeArduPilot
-
     from skyscout.cli import app
+
+    from ardupilot_fake import FakeArduPilot
 
     bag_dir = sim_bag[0]
     fake = FakeArduPilot("tcp", prearm_delay_s=0.3, vision_timeout_s=0.6)
     try:
-        sets = [f"run.runs_dir={tmp_path / 'runs'}", "hardware.fly.replay_speed=1.0", "hardware.mavlink.ready_timeout_s=5",
-                "hardware.fly.max_pose_age_s=2"]
+        sets = [f"run.runs_dir={tmp_path / 'runs'}", "hardware.fly.replay_speed=1.0",
+                "hardware.mavlink.ready_timeout_s=5", "hardware.fly.max_pose_age_s=2"]
         args = ["fly", "--connect", fake.url, "--source", f"replay:{bag_dir}", "--mission", "explore", "--json"]
         for s in sets:
             args += ["--set", s]
@@ -273,9 +273,9 @@ def test_fly_cli_rejects_unknown_sources_and_missions(tmp_path: Path) -> None:
 def test_fly_stops_the_mission_and_lands_when_the_vehicle_refuses(sim_bag, tmp_path: Path) -> None:
     """The vehicle refuses the take-off after arming: the runner records the refusal (with the vehicle's
     reason), lands and reports instead of crashing out."""
-    from ardupilot_fake import FakeArduPilot
-
     from skyscout.tools.fly_live import run_fly_live
+
+    from ardupilot_fake import FakeArduPilot
 
     fake = FakeArduPilot("tcp", prearm_delay_s=0.3, vision_timeout_s=0.6, refuse_takeoff=True)
     try:
@@ -292,10 +292,10 @@ def test_fly_stops_the_mission_and_lands_when_the_vehicle_refuses(sim_bag, tmp_p
 def test_a_fly_that_fails_still_writes_its_estimate_events_and_summary(sim_bag, tmp_path: Path) -> None:
     """The vehicle never passes its pre-arm checks: ``fly`` raises the readiness error, and the run folder
     still holds the poses it sent, the autopilot's events and a summary naming the error."""
-    from ardupilot_fake import FakeArduPilot
-
     from skyscout.errors import AutopilotError
     from skyscout.tools.fly_live import run_fly_live
+
+    from ardupilot_fake import FakeArduPilot
 
     fake = FakeArduPilot("tcp", prearm_delay_s=1e6)
     try:

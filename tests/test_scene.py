@@ -55,7 +55,8 @@ def _scene(**overrides) -> dict:
 
 def _flat(boxes: list[Box3]) -> list[Box3]:
     """The boxes extruded over all heights (2-D footprints)."""
-    return [dataclasses.replace(b, centre=(b.centre[0], b.centre[1], 0.0), half_size=(b.half_size[0], b.half_size[1], 1e3))
+    return [dataclasses.replace(b, centre=(b.centre[0], b.centre[1], 0.0),
+                                half_size=(b.half_size[0], b.half_size[1], 1e3))
             for b in boxes]
 
 
@@ -65,7 +66,7 @@ def _outline(boxes: list[Box3], step: float = 0.01) -> np.ndarray:
     for b in boxes:
         hx, hy = b.half_size[:2]
         corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy], [hx, hy]])
-        for a, c in zip(corners[:-1], corners[1:]):
+        for a, c in zip(corners[:-1], corners[1:], strict=True):
             t = np.linspace(0, 1, max(2, int(np.linalg.norm(c - a) / step)))[:, None]
             local = a + t * (c - a)
             cs, sn = math.cos(b.yaw_rad), math.sin(b.yaw_rad)
@@ -81,7 +82,7 @@ def _footprint_gap(a: list[Box3], b: list[Box3]) -> float:
 def _dense(path: np.ndarray, step: float = 0.01) -> np.ndarray:
     """(N, 2) points along a polyline at about ``step`` spacing."""
     out = [path[:1]]
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in zip(path[:-1], path[1:], strict=True):
         n = max(2, int(np.linalg.norm(b - a) / step))
         out.append(a + np.linspace(0, 1, n)[1:, None] * (b - a))
     return np.concatenate(out)
@@ -139,8 +140,8 @@ def test_mjcf_geoms_equal_ground_truth_boxes(compiled, name: str) -> None:
         c, s = math.cos(box.yaw_rad), math.sin(box.yaw_rad)
         rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
         box_corners = np.asarray(box.centre) + (signs * np.asarray(box.half_size)) @ rot.T
-        np.testing.assert_allclose(np.sort(np.round(geom_corners, 5), axis=0), np.sort(np.round(box_corners, 5), axis=0),
-                                   atol=2e-5)
+        np.testing.assert_allclose(np.sort(np.round(geom_corners, 5), axis=0),
+                                   np.sort(np.round(box_corners, 5), axis=0), atol=2e-5)
 
 
 def test_vehicle_fragments_are_inserted() -> None:
@@ -448,10 +449,13 @@ def test_negative_wall_thickness_names_the_field(tmp_path: Path) -> None:
     ("overrides", "pattern"),
     [
         ({"colour": "red"}, r"colour is not a known key"),
-        ({"boxes": [{"centre": [1, 1, 0.5], "size": [1, 1, 1], "color": "red"}]}, r"boxes\[0\]\.color is not a known key"),
+        ({"boxes": [{"centre": [1, 1, 0.5], "size": [1, 1, 1], "color": "red"}]},
+         r"boxes\[0\]\.color is not a known key"),
         ({"boxes": [{"centre": [1, 1, 0.5], "size": [1, 0, 1]}]}, r"boxes\[0\]\.size\[1\] must be > 0"),
-        ({"boxes": [{"centre": [1, float("nan"), 0.5], "size": [1, 1, 1]}]}, r"boxes\[0\]\.centre\[1\] must be a finite"),
-        ({"tables": [{"centre": [1, 1], "top_size": [1, 1], "height": float("nan")}]}, r"tables\[0\]\.height must be a finite"),
+        ({"boxes": [{"centre": [1, float("nan"), 0.5], "size": [1, 1, 1]}]},
+         r"boxes\[0\]\.centre\[1\] must be a finite"),
+        ({"tables": [{"centre": [1, 1], "top_size": [1, 1], "height": float("nan")}]},
+         r"tables\[0\]\.height must be a finite"),
         ({"floor": {"size": [4, -4]}}, r"floor\.size\[1\] must be > 0"),
         ({"wall_height_m": 0}, r"wall_height_m must be > 0"),
         ({"boxes": [{"centre": [3, 3, 0.5], "size": [1, 1, 1]}]}, r"spawn \(3\.0, 3\.0\) is inside boxes\[0\]"),
@@ -460,7 +464,8 @@ def test_negative_wall_thickness_names_the_field(tmp_path: Path) -> None:
         ({"walls": [{"start": [0, 0], "end": [2, 0], "openings": [{"offset": 1.5, "width": 0.9, "top": 2}]}]},
          r"walls\[0\]: openings\[0\] .* exceeds the wall length"),
         ({"walls": [{"start": [0, 0], "end": [0, 0]}]}, r"walls\[0\]: start and end must differ"),
-        ({"walls": [{"start": [0, 0], "end": [2, 0], "material": "gold"}]}, r"walls\[0\]\.material: unknown material 'gold'"),
+        ({"walls": [{"start": [0, 0], "end": [2, 0], "material": "gold"}]},
+         r"walls\[0\]\.material: unknown material 'gold'"),
         ({"paths": {"p": [[0, 0]]}}, r"paths\.p"),
         ({"name": "x", "spawn": None}, r"spawn"),
     ],
@@ -484,9 +489,11 @@ def test_wall_opening_splits_the_wall() -> None:
     parts = {b.part: b for b in object_boxes(scene)}
     assert sorted(parts) == ["seg0", "seg1", "seg2", "seg3"]  # left, below, above, right
     left, below, above, right = (parts[f"seg{k}"] for k in range(4))
-    assert left.centre[0] - left.half_size[0] == pytest.approx(-0.1) and left.centre[0] + left.half_size[0] == pytest.approx(1.0)
+    assert left.centre[0] - left.half_size[0] == pytest.approx(-0.1)
+    assert left.centre[0] + left.half_size[0] == pytest.approx(1.0)
     assert below.centre[2] + below.half_size[2] == pytest.approx(0.5)
-    assert above.centre[2] - above.half_size[2] == pytest.approx(2.0) and above.centre[2] + above.half_size[2] == pytest.approx(2.5)
+    assert above.centre[2] - above.half_size[2] == pytest.approx(2.0)
+    assert above.centre[2] + above.half_size[2] == pytest.approx(2.5)
     assert right.centre[0] + right.half_size[0] == pytest.approx(4.1)
     grid = occupancy_grid(scene, 1.0, 0.05)
     assert not grid.occupied[tuple(grid.index_of([1.5, 0.0])[0])]  # through the opening

@@ -108,8 +108,8 @@ def test_injected_blackouts_darken_the_colour_image_and_keep_the_depth():
             place(sim, 0.0, 0.0, 1.2)
             frames = [sim.camera.sample(sim.data, k / 30.0) for k in range(30 * 20)]  # 20 s at 30 Hz
             runs.append(([bool(f.rgb.max() == 0) for f in frames], sim.camera.blackouts))
-            lit = next(f for f, dark in zip(frames, runs[-1][0]) if not dark)
-            dark = next(f for f, d in zip(frames, runs[-1][0]) if d)
+            lit = next(f for f, dark in zip(frames, runs[-1][0], strict=True) if not dark)
+            dark = next(f for f, d in zip(frames, runs[-1][0], strict=True) if d)
             assert lit.rgb.max() > 0
             assert np.median(dark.depth_m[110:130, 150:170]) == pytest.approx(3.0 - 0.10, abs=0.01)
         finally:

@@ -132,6 +132,7 @@ class SimFlight:
             self._before_vision(msgs, gt)
         pose = None
         if k % self._vision_every == 0:
+            assert gt is not None  # taken above on every vision step
             pose = self._vision(gt)  # the stack's pose (None when lost: never sent)
             if pose is not None:
                 ap.send_vision_pose(pose)
@@ -139,6 +140,7 @@ class SimFlight:
             if isinstance(m, ImuSample):
                 ap.on_imu(m)  # the flight controller runs on its IMU
         if sim.step_index % self._record_every == 0:
+            assert gt is not None  # taken above on every recording step
             self.trajectory.append([gt.t, *gt.T_world_body[:3, 3]])
             if ap.estimator.initialised:
                 self.estimate.append([gt.t, *ap.estimator.position_m])

@@ -173,8 +173,8 @@ class Mission:
             self._after_stop = False
             stop.new_target()
             self._turn_at, self._turn_until = np.array(position_m, dtype=np.float64), t + c.turn_max_s
-        elif stop.latched and (self._turn_at is not None or (stop.latched_by == "camera"
-                                                               and not self._heading_towards_view(position_m, yaw_rad))):
+        elif stop.latched and (self._turn_at is not None or (
+                stop.latched_by == "camera" and not self._heading_towards_view(position_m, yaw_rad))):
             stop.new_target()  # the obstacle is ahead of the camera but the vehicle is not moving towards it
         if stop.latched:  # §4.5 reactive stop: hold, then a new target (a fresh route from here)
             self.counters.reactive_stops += 1
@@ -244,6 +244,7 @@ class Mission:
         def route_check() -> RouteCheck:  # the same open cells as _plan_route's fallback clearance, built once
             if not routes:
                 with self.stack._timed("route"):
+                    assert self.stack.grid is not None  # update_map ran before the selection
                     routes.append(RouteCheck(self.stack.grid, position_m[:2], self.config.route_min_clearance_m,
                                              self.config.grid_erosion_m))
             return routes[0]
@@ -287,8 +288,10 @@ class Mission:
         if not self._plan_route(position_m):
             self._give_up(t, "no route")
             return
+        outcome = self.selector.outcome
+        assert outcome is not None  # set by every selection
         self.counters.goals.append({"t": round(t, 3), "goal_xy": [round(v, 3) for v in sel.goal_xy_m],
-                                    "quadrant": sel.quadrant, "outcome": self.selector.outcome.value,
+                                    "quadrant": sel.quadrant, "outcome": outcome.value,
                                     "reason": sel.reason})
         self._event(t, "goal", goal_xy=[round(v, 3) for v in sel.goal_xy_m], quadrant=sel.quadrant)
 
@@ -382,6 +385,7 @@ class Mission:
     def _target(self, position_m: np.ndarray) -> np.ndarray:
         """The route's next sub-goal (at flight altitude), or the goal itself."""
         if self._route is None or len(self._route) == 0:
+            assert self._goal is not None  # driving: a goal is set
             return self._goal
         while self._sub < len(self._route) - 1 and np.linalg.norm(self._route[self._sub] - position_m[:2]) < 0.4:
             self._sub += 1
@@ -399,7 +403,7 @@ class Mission:
         wp[2] = self.config.takeoff_altitude_m
         self.ap.goto(wp, step.yaw_rad)
         self.stack.set_motion_path(self._motion_path(position_m, wp, target))
-        self.counters.waypoints.append((t, *wp, step.yaw_rad, step.status.value))
+        self.counters.waypoints.append((t, *wp, step.yaw_rad, step.status.value))  # type: ignore[arg-type]  # wp: (3,)
         if step.status.value == "stuck" and self.phase == Phase.EXPLORE:
             self._give_up(t, "vff stuck")
 
@@ -437,6 +441,7 @@ class Mission:
                 self.config.turn_first_deg):
             self._turn_at = None
             return False
+        assert self._turn_at is not None  # _drive turns only with a turn point
         self.ap.goto(self._turn_at, yaw)
         self.stack.set_motion_path(None)  # turning in place
         return True
@@ -444,6 +449,7 @@ class Mission:
     def _drop_unreachable(self, t: float) -> None:
         """The current goal failed the §4.5 occupied-voxel check on the current map: unreachable for good
         (like a refusal at selection), e.g. a goal by an obstacle the map had not seen when it was chosen."""
+        assert self._goal is not None  # checked on the way to it
         goal = self._goal[:2]
         self.selector.mark_unreachable(goal)
         self.counters.unreachable_on_way += 1

@@ -26,7 +26,7 @@ from skyscout.errors import InputError
 from skyscout.explore.frontiers import FrontierDetector, FrontierResult
 from skyscout.fusion.kalman import FusionKalman
 from skyscout.geometry import R_BODY_OPTICAL, invert_T, make_T
-from skyscout.height.estimator import HeightEstimator
+from skyscout.height.estimator import HeightEstimate, HeightEstimator
 from skyscout.messages import ImuSample, PoseEstimate, RangeSample, RgbdFrame
 from skyscout.planning.reachability import ObstacleIndex, ReachabilityChecker
 from skyscout.planning.safety import ReactiveStop, StopDecision
@@ -74,7 +74,7 @@ class NavStack:
         self.stop = ReactiveStop(settings.planning.stop)
         self.motion_path_m: np.ndarray | None = None  # (K, 3) world path about to be flown (the stop's corridor)
         self.timings: list[tuple[float, str, float]] = []  # (t, block, ms)
-        self.last_height = None
+        self.last_height: HeightEstimate | None = None
         self.last_frontiers: FrontierResult | None = None  # the last WFD result (for logging)
         self.last_vff: VffStep | None = None  # the last planner step (for logging)
         self.last_vision: PoseEstimate | None = None  # the last SLAM pose sent to the fusion
@@ -94,6 +94,7 @@ class NavStack:
         """After a pose-graph optimisation: a pose jump for the fusion (MAVLink reset semantics) when the
         correction moved the pose beyond a centimetre (a smaller one is absorbed as an observation); a grid
         rebuild when it moved the map beyond mission.correction_m / correction_deg."""
+        assert self.slam is not None  # corrections come from the SLAM back end
         T = self.slam.T_map_odom
 
         def moved(ref: np.ndarray, m: float, deg: float) -> bool:
@@ -225,6 +226,7 @@ class NavStack:
                 return
         cloud = depth_cloud(frame.depth_m, frame.intrinsics, m.pixel_stride, m.max_range_m, m.min_range_m,
                             m.cloud_voxel_m)
+        assert self._map is not None  # groundtruth mode keeps its own map
         self._map.insert_node(T_world_camera, cloud)
         self.projected.insert_node(T_world_camera, cloud)
         self._last_insert = (frame.t, T_world_camera.copy())
@@ -242,7 +244,10 @@ class NavStack:
     @property
     def map3d(self) -> OccupancyMap3D:
         """The 3-D map used for planning (new nodes at corrected poses; a full rebuild only at the end)."""
-        return self.slam.current_map(rebuild=False) if self.slam is not None else self._map
+        if self.slam is not None:
+            return self.slam.current_map(rebuild=False)
+        assert self._map is not None  # groundtruth mode
+        return self._map
 
     def update_map(self, position_m: np.ndarray | None = None) -> OccupancyGrid2D | None:
         """The planner's snapshot: the 2-D grid (§4.4) and the obstacle index for reachability and VFF (§4.5).
@@ -289,6 +294,7 @@ class NavStack:
         if self.slam is not None:
             self.slam.finish()
         else:
+            assert self._map is not None  # groundtruth mode
             self._map.to_max_likelihood()
         return self.map3d
 

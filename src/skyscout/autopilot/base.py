@@ -68,3 +68,7 @@ class Autopilot(Protocol):
 
     def state(self) -> AutopilotState:
         """The autopilot's current belief and mode."""
+
+    def at_target(self, radius_m: float | None = None) -> bool:
+        """True when the vehicle is within the radius (default: the waypoint radius) of its target and nearly
+        still."""

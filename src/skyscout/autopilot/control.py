@@ -6,10 +6,9 @@ import math
 
 import numpy as np
 
-from skyscout.geometry import cross3
-
 from skyscout.autopilot.estimator import GRAVITY_M_S2
 from skyscout.config import AutopilotConfig, VehicleConfig
+from skyscout.geometry import cross3
 from skyscout.sim.vehicle import Mixer
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from skyscout.geometry import make_T, matrix_to_euler, matrix_to_quat_wxyz
 
@@ -62,7 +63,7 @@ def vector_ned_to_enu(v_ned: np.ndarray) -> np.ndarray:
     return R_NED_ENU @ np.asarray(v_ned, dtype=np.float64)
 
 
-def vector_flu_to_frd(v_flu: np.ndarray) -> np.ndarray:
+def vector_flu_to_frd(v_flu: ArrayLike) -> np.ndarray:
     """(3,) body vector (velocity, rate, mount offset) FLU -> FRD."""
     return R_FLU_FRD @ np.asarray(v_flu, dtype=np.float64)
 

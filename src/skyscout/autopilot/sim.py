@@ -119,6 +119,7 @@ class SimAutopilot:
         if self._vision_age() > self.cfg.vision_timeout_s and self.mode != FlightMode.LAND:
             self._begin_land(f"vision lost for {self._vision_age():.1f} s: EKF failsafe, landing")
         est = self.estimator
+        assert self.target_m is not None  # take-off sets it before any flying mode
         if self.mode == FlightMode.LAND:
             v_cmd = self.controller.velocity_command(est.position_m, self.target_m)
             v_cmd[2] = -self.cfg.land_speed_m_s

@@ -22,6 +22,7 @@ import logging
 import math
 import statistics
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +86,7 @@ def aggregate(spec: CampaignSpec, results: list[dict[str, Any]]) -> dict[str, An
         base = {"experiment": exp.ident, "runs": len(exp.seed_list), "ok": len(ok), "failed": len(bad),
                 "crashed": sum(bool(m.get("crashed")) for m in ms)}
         if exp.kind == "height-test":
+            assert exp.test is not None  # the spec requires it for a height test
             t2.append({**base, "test": exp.test, "title": HEIGHT_TESTS[exp.test].title, "mode": exp.mode,
                        "baseline": exp.baseline,
                        **{k: _stat([m.get(src) for m in ms]) for k, src in (
@@ -235,6 +237,7 @@ def _height_figure(fig_dir: Path, exp: Experiment, ok: list[dict[str, Any]]) -> 
     if not runs:
         return None
     runs.sort(key=lambda r: r["metrics"]["error_cm_mean"])
+    assert exp.test is not None  # the spec requires it for a height test
     r = runs[len(runs) // 2]  # the median run
     a = np.loadtxt(Path(r["run_dir"]) / "trace.csv", ndmin=2)
     if not len(a):
@@ -260,7 +263,9 @@ def _map_figures(fig_dir: Path, exp: Experiment, ok: list[dict[str, Any]]) -> li
     picks = [("best", runs[-1])] + ([("worst", runs[0])] if len(runs) > 1 else [])
     out = []
     for label, r in picks:
-        data = load_mission(_explore_dir(r))
+        run_dir = _explore_dir(r)
+        assert run_dir is not None  # runs keeps only those with one
+        data = load_mission(run_dir)
         c = 100 * r["metrics"]["completeness"]
         if data.grid is not None or data.groundtruth is not None:
             out.append((f"{exp.ident}: {label} map (seed {r['seed']}, {c:.1f} % complete) beside the ground truth",
@@ -304,7 +309,9 @@ def _blocks_figure(fig_dir: Path, spec: CampaignSpec, results: list[dict[str, An
     return "Per-block compute time: each run's median, over all runs", path
 
 
-def _times_figure(fig_dir: Path, agg_rows: list[dict[str, Any]], results: list[dict[str, Any]]) -> tuple[str, Path] | None:
+def _times_figure(
+    fig_dir: Path, agg_rows: list[dict[str, Any]], results: list[dict[str, Any]]
+) -> tuple[str, Path] | None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -333,7 +340,9 @@ def _times_figure(fig_dir: Path, agg_rows: list[dict[str, Any]], results: list[d
     return "Exploration time of every run that finished exploring", path
 
 
-def figures(out: Path, spec: CampaignSpec, results: list[dict[str, Any]], agg: dict[str, Any]) -> list[tuple[str, Path]]:
+def figures(
+    out: Path, spec: CampaignSpec, results: list[dict[str, Any]], agg: dict[str, Any]
+) -> list[tuple[str, Path]]:
     """Write the report's figures into ``out/figures``; (caption, path) each. A figure that fails is logged
     and left out: the report never dies on one plot."""
     fig_dir = out / "figures"
@@ -341,9 +350,9 @@ def figures(out: Path, spec: CampaignSpec, results: list[dict[str, Any]], agg: d
     jobs: list[Callable[[], Any]] = []
     for exp, ok, _ in _by_experiment(spec, results):
         if exp.kind == "height-test":
-            jobs.append(lambda exp=exp, ok=ok: _height_figure(fig_dir, exp, ok))
+            jobs.append(partial(_height_figure, fig_dir, exp, ok))
         else:
-            jobs.append(lambda exp=exp, ok=ok: _map_figures(fig_dir, exp, ok))
+            jobs.append(partial(_map_figures, fig_dir, exp, ok))
     jobs.append(lambda: _times_figure(fig_dir, agg["table3"], results))
     jobs.append(lambda: _blocks_figure(fig_dir, spec, results))
     out_figs: list[tuple[str, Path]] = []
@@ -365,7 +374,8 @@ def figures(out: Path, spec: CampaignSpec, results: list[dict[str, Any]], agg: d
 
 def _md_table(head: list[str], rows: list[list[str]]) -> str:
     esc = [[c.replace("|", "\\|") for c in r] for r in rows]
-    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(r) + " |" for r in esc])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in esc])
 
 
 def _html_table(head: list[str], rows: list[list[str]]) -> str:
@@ -380,7 +390,9 @@ _CSS = ("body{font-family:system-ui,Helvetica,Arial,sans-serif;margin:1.5em auto
         "img{max-width:100%;border:1px solid #eee}.note{color:#555;font-size:.9em}")
 
 
-def write_report(out: Path, spec: CampaignSpec, results: list[dict[str, Any]], summary: dict[str, Any]) -> dict[str, str]:
+def write_report(
+    out: Path, spec: CampaignSpec, results: list[dict[str, Any]], summary: dict[str, Any]
+) -> dict[str, str]:
     """``report.md`` and ``report.html`` in ``out``; their paths."""
     out = Path(out)
     agg = summary.get("tables") or aggregate(spec, results)

@@ -35,7 +35,11 @@ def campaign(
 
     if (spec is None) == (preset is None):
         raise InputError("give a spec file or --preset dissertation (one of them)")
-    campaign_spec = builtin(preset) if preset else load_spec(spec)
+    if preset:
+        campaign_spec = builtin(preset)
+    else:
+        assert spec is not None  # one of the two, checked above
+        campaign_spec = load_spec(spec)
     if set_:
         settings_from(None, set_, None)  # a bad key or value: ConfigError naming it, before anything runs
         campaign_spec = with_overrides(campaign_spec, set_)

@@ -12,7 +12,9 @@ import typer
 from skyscout.cli.options import ConfigOpt, JsonOpt, SeedOpt, SetOpt, emit, settings_from
 
 # the RGB-D sources of `odometry` and `map`
-SourceArg = Annotated[str, typer.Argument(help="A TUM RGB-D folder, a bag (or a run folder with bag/), or sim:<scene>.")]
+SourceArg = Annotated[
+    str, typer.Argument(help="A TUM RGB-D folder, a bag (or a run folder with bag/), or sim:<scene>.")
+]
 MaxFramesOpt = Annotated[Optional[int], typer.Option("--max-frames", min=1, help="Stop after N frames.")]
 SimTimeOpt = Annotated[float, typer.Option("--max-time", help="sim:<scene>: simulated seconds at most.")]
 SimWaypointsOpt = Annotated[

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Optional, cast
 
 import typer
 
@@ -16,7 +16,9 @@ def explore(
                                                 "to the planner (exploration alone).")] = "full",
     no_height: Annotated[bool, typer.Option("--no-height", help="Without the height block (Table 5).")] = False,
     max_time: Annotated[float, typer.Option("--max-time", help="Simulated seconds before giving up.")] = 600.0,
-    rerun: Annotated[Optional[Path], typer.Option("--rerun", help="Also log the flight to FILE.rrd (viz extra).")] = None,
+    rerun: Annotated[
+        Optional[Path], typer.Option("--rerun", help="Also log the flight to FILE.rrd (viz extra).")
+    ] = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     seed: SeedOpt = None,
@@ -24,13 +26,13 @@ def explore(
 ) -> None:
     """The autonomous exploration mission (§5.2.2): take off, turn, explore, return, land; report.html."""
     from skyscout.errors import InputError
-    from skyscout.tools.explore import run_explore
+    from skyscout.tools.explore import Estimator, run_explore
 
     if estimator not in ("full", "groundtruth"):
         raise InputError(f"--estimator must be 'full' or 'groundtruth', not '{estimator}'")
     settings = settings_from(config, set_, seed)
-    result = run_explore(scene, settings, estimator=estimator, use_height=not no_height, max_time_s=max_time,
-                         rerun_path=rerun)
+    result = run_explore(scene, settings, estimator=cast(Estimator, estimator), use_height=not no_height,
+                         max_time_s=max_time, rerun_path=rerun)
     emit(result, as_json)
     if result["crashed"]:
         raise typer.Exit(1)

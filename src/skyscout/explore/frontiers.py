@@ -410,7 +410,7 @@ def _records(idx: np.ndarray, group: np.ndarray, grid: OccupancyGrid2D, xy: np.n
         for s, e, k, x, y, rc, cc, xc, yc, rn, cn, xn, yn in zip(
             starts[perm].tolist(), (starts + sizes)[perm].tolist(), sizes[perm].tolist(), mean_x[perm].tolist(),
             mean_y[perm].tolist(), rows[i_c].tolist(), cols[i_c].tolist(), cx[i_c].tolist(), cy[i_c].tolist(),
-            rows[i_n].tolist(), cols[i_n].tolist(), cx[i_n].tolist(), cy[i_n].tolist())
+            rows[i_n].tolist(), cols[i_n].tolist(), cx[i_n].tolist(), cy[i_n].tolist(), strict=True)
     ]
     return out, dropped
 

@@ -308,7 +308,7 @@ class FrontierSelector:
         cfg = self.config
         is_reachable, has_route = checks
         if is_reachable is None and has_route is not None:
-            is_reachable = lambda g: True
+            is_reachable = _every_goal  # only the route check is asked for
         n_near = n_no_route = 0
         passed: list[int] = []
         for k in range(4):
@@ -355,6 +355,10 @@ class FrontierSelector:
                        f"{n_unreachable} unreachable, {n_no_route} without a route, {n_near} nearer than "
                        f"{cfg.min_goal_distance_m} m to the last goal")
         return None, n_unreachable
+
+
+def _every_goal(goal_xy_m: np.ndarray) -> bool:
+    return True
 
 
 def _near(xy: tuple[float, float], points: list[tuple[float, float]], radius_m: float) -> bool:

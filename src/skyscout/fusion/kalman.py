@@ -680,7 +680,7 @@ class FusionKalman:
             return ObservationStatus.IGNORED
         applied = self._observe(layout, z, r)
         status = ObservationStatus.ACCEPTED
-        for (kind, lo, hi), ok in zip(layout.groups, applied):
+        for (kind, lo, hi), ok in zip(layout.groups, applied, strict=True):
             if ok:
                 self._end_burst(kind)
                 continue

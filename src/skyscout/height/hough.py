@@ -86,14 +86,15 @@ class HoughAccumulator:
         self.n_rho = int(round((c.rho_max_m - c.rho_min_m) / c.rho_step_m))
         if self.n_rho < 1:
             raise ValueError("rho range must hold at least one cell")
-        self.counts = np.zeros(grid.shape[:2] + (self.n_rho,), dtype=np.int32)
+        self.counts: np.ndarray = np.zeros(grid.shape[:2] + (self.n_rho,), dtype=np.int32)
         self._flat = self.counts.reshape(-1)
         cells = np.flatnonzero(valid.reshape(-1))
         self._normals = grid.reshape(-1, 3)[cells]  # (G, 3) normals that vote
         self._base = cells * self.n_rho  # flat index of (normal, rho cell 0)
         self._inv_step = 1.0 / c.rho_step_m
         self.n_points = 0
-        self.window = tuple(min(c.window_cells, n) for n in self.counts.shape)
+        na, nb, nk = map(int, self.counts.shape)  # (A, B, rho)
+        self.window = (min(c.window_cells, na), min(c.window_cells, nb), min(c.window_cells, nk))
 
     @property
     def n_cells(self) -> int:

@@ -98,8 +98,8 @@ def map_similarity(a: OccupancyGrid2D | np.ndarray, b: OccupancyGrid2D | np.ndar
     if ra is not None and rb is not None and not math.isclose(ra, rb, rel_tol=1e-9):
         raise InputError(f"grids differ in resolution: {ra} vs {rb}")
     if oa is not None and ob is not None:
-        res = ra or rb or 1.0
-        if max(abs(oa[0] - ob[0]), abs(oa[1] - ob[1])) > 1e-6 * res:
+        scale = ra or rb or 1.0
+        if max(abs(oa[0] - ob[0]), abs(oa[1] - ob[1])) > 1e-6 * scale:
             raise InputError(f"grids differ in origin: {oa} vs {ob} (align them first: align_grid)")
     res = resolution_m if resolution_m is not None else (ra if ra is not None else rb)
     h, w = da.shape

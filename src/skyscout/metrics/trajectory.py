@@ -61,7 +61,7 @@ def tum_lines(t: np.ndarray, T: np.ndarray) -> str:
     """TUM text for times (N,) and poses (N, 4, 4)."""
     q = matrix_to_quat_wxyz(np.asarray(T)[:, :3, :3]) if len(t) else np.zeros((0, 4))
     out = []
-    for ti, Ti, (w, x, y, z) in zip(t, T, q):
+    for ti, Ti, (w, x, y, z) in zip(t, T, q, strict=False):
         p = Ti[:3, 3]
         out.append(f"{ti:.6f} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} {x:.9f} {y:.9f} {z:.9f} {w:.9f}\n")
     return "".join(out)

@@ -83,10 +83,11 @@ def _open_cell_of(grid: OccupancyGrid2D, open_: np.ndarray, xy_m: np.ndarray, ra
     """(row, col) of ``xy_m``'s cell, or of the nearest open cell within ``radius`` cells when it is not open;
     None off the grid or with no open cell near."""
     h, w = open_.shape
-    rc = tuple(int(v) for v in grid.index_of(np.asarray(xy_m, float)[:2])[0])
-    if not (0 <= rc[0] < h and 0 <= rc[1] < w):
+    r, c = (int(v) for v in grid.index_of(np.asarray(xy_m, float)[:2])[0])
+    rc = (r, c)
+    if not (0 <= r < h and 0 <= c < w):
         return None
-    return rc if open_[rc] else _nearest_open(open_, rc, radius)  # type: ignore[return-value]
+    return rc if open_[rc] else _nearest_open(open_, rc, radius)
 
 
 class RouteCheck:

@@ -88,7 +88,7 @@ class ReactiveStop:
         s = cfg.pixel_stride
         z = depth[::s, ::s]
         corridor = "path" if cfg.corridor == "path" and path_camera_m is not None else "camera"
-        if corridor == "path":
+        if corridor == "path" and path_camera_m is not None:  # "path" implies a path
             closest, n_close = self._path_corridor(z, intrinsics, _check_path(path_camera_m))
         else:
             z_lim = self._limits(intrinsics, z.dtype)
@@ -124,7 +124,7 @@ class ReactiveStop:
         along = np.full(pz.shape, np.inf)
         start = 0.0
         hw2 = cfg.half_width_path_m ** 2
-        for a, b in zip(path[:-1], path[1:]):  # a few segments: one vectorised pass over the points each
+        for a, b in zip(path[:-1], path[1:], strict=True):  # a few segments: one vectorised pass over the points each
             d = b - a
             length = float(np.linalg.norm(d))
             lh2 = float(d[0] ** 2 + d[2] ** 2)  # horizontal: the camera's x-z plane (y is down)

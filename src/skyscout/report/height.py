@@ -44,7 +44,8 @@ def table2_text(rows: list[dict]) -> str:
         lines.append(
             f"{r['test']:>4} {r['mode']:>7} {r['baseline']:>6} {r['runs']:>4} | {r['time_ground_ms']:>9.3f} "
             f"{r['time_sample_ms']:>9.3f} {r['time_height_ms']:>9.3f} | "
-            f"{r['error_cm_mean']:>6.2f} ± {r['error_cm_std']:<4.2f} {r['distance_cm_mean']:>6.2f} ± {r['distance_cm_std']:<4.2f} "
+            f"{r['error_cm_mean']:>6.2f} ± {r['error_cm_std']:<4.2f} "
+            f"{r['distance_cm_mean']:>6.2f} ± {r['distance_cm_std']:<4.2f} "
             f"{r['angle_deg']:>9.3f} | {r['takeoff_max_error_m']:>10.4f} {r['rejected']:>8d} | "
             f"{d['time_ground_s']}, {d['error_cm']}, ~{d['distance_cm']}, ~{d['angle_deg']}"
         )

@@ -30,7 +30,7 @@ import io
 import json
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,15 +55,15 @@ REPORT_NAME = "report.html"
 NOT_AVAILABLE = "not available"
 
 # §5.1 of the dissertation (published values) and skyscout's targets (docs: /work/shared/DESIGN.md).
-DISSERTATION = {
+DISSERTATION: dict[str, dict[str, Any]] = {
     "room": {"exploration_time_s": 164.8, "complete_runs": "20/30 runs",
              "rmse_cm": {"x": 16.8, "y": 9.1, "z": 4.6}, "rmse_deg": {"yaw": 2.77}},
     "lshape": {"exploration_time_s": 889.2, "complete_runs": "28/30 runs"},
 }
-TARGETS = {"exploration_time_s": {"room": 120.0, "lshape": 600.0},
+TARGETS: dict[str, dict[str, float]] = {"exploration_time_s": {"room": 120.0, "lshape": 600.0},
            "rmse_cm": {"x": 5.0, "y": 5.0, "z": 3.0}, "rmse_deg": {"yaw": 1.0}}
 # block name in block_ms -> (label, dissertation value, target ms)
-BLOCK_ANCHORS = {
+BLOCK_ANCHORS: dict[str, tuple[str, str, float | None]] = {
     "vff": ("VFF planner", "30 ms", 1.0),
     "fusion": ("data fusion", "2 ms", 0.2),
     "frontiers": ("WFD frontiers", '"fast"', 5.0),
@@ -124,11 +124,11 @@ def _read_csv_columns(path: Path, numeric: tuple[str, ...], text: tuple[str, ...
             raise ValueError("ragged rows")
         table = np.array(",".join(body).split(",") if body else [], dtype=str).reshape(len(body), n)
         out: dict[str, Any] = {}
-        for c, i in zip(numeric, ni):
+        for c, i in zip(numeric, ni, strict=True):
             col = np.char.strip(table[:, i])
             col[col == ""] = "nan"
             out[c] = col.astype(np.float64)
-        for c, i in zip(text, ti):
+        for c, i in zip(text, ti, strict=True):
             out[c] = np.char.strip(table[:, i]).tolist()
         bad = 0
     except ValueError:  # a ragged row or an unparsable number: row by row, skipping the bad rows
@@ -273,7 +273,7 @@ def figure_maps(data: MissionData) -> str:
     ext = _union_extent([g for g, _ in panels])
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 5.5), dpi=100, squeeze=False,
                              sharex=True, sharey=True)
-    for ax, (g, title) in zip(axes[0], panels):
+    for ax, (g, title) in zip(axes[0], panels, strict=True):
         _draw_grid(ax, g)
         c = g.counts()
         ax.set_title(f"{title}\n{g.shape[1]}x{g.shape[0]} cells at {100 * g.resolution_m:.0f} cm, "
@@ -530,16 +530,18 @@ def metrics_rows(metrics: dict[str, Any]) -> list[tuple[str, str, str, str, str]
         rows.append((f"pose RMSE {axis} [cm]", _num(v, "{:.2f}"), _num(_get(diss, "rmse_cm", axis), "{:.1f}"),
                      f"&le; {tgt:g}", _meets(v, tgt)))
     for axis in ("roll", "pitch", "yaw"):
-        tgt = TARGETS["rmse_deg"].get(axis)
+        tgt_deg = TARGETS["rmse_deg"].get(axis)
         v = _get(metrics, "rmse_deg", axis)
         rows.append((f"pose RMSE {axis} [deg]", _num(v, "{:.2f}"), _num(_get(diss, "rmse_deg", axis), "{:.2f}"),
-                     f"&le; {tgt:g}" if tgt else "n/a", _meets(v, tgt)))
+                     f"&le; {tgt_deg:g}" if tgt_deg else "n/a", _meets(v, tgt_deg)))
     rows.append(("height error [cm]", _num(metrics.get("height_error_cm"), "{:.2f}"), "n/a", "n/a", "—"))
 
-    block_ms = metrics.get("block_ms") if isinstance(metrics.get("block_ms"), dict) else {}
-    for block, (label, d_val, tgt) in BLOCK_ANCHORS.items():
+    raw_ms = metrics.get("block_ms")
+    block_ms: dict[str, Any] = raw_ms if isinstance(raw_ms, dict) else {}
+    for block, (label, d_val, anchor_ms) in BLOCK_ANCHORS.items():
         v = block_ms.get(block)
-        rows.append((f"{label} compute, median [ms]", _num(v, "{:.3f}"), d_val, f"&le; {tgt:g}", _meets(v, tgt)))
+        rows.append((f"{label} compute, median [ms]", _num(v, "{:.3f}"), d_val, f"&le; {anchor_ms:g}",
+                     _meets(v, anchor_ms)))
     for block in sorted(set(block_ms) - set(BLOCK_ANCHORS)):
         rows.append((f"{html.escape(str(block))} compute, median [ms]", _num(block_ms[block], "{:.3f}"),
                      "n/a", "n/a", "—"))
@@ -574,7 +576,7 @@ _KNOWN_METRICS = {"scene", "seed", "estimator", "height_block", "exploration_tim
                   "frontiers_chosen", "exploration_complete", "frontiers_abandoned", "frontiers_unreachable"}
 
 
-def _table(head: list[str], rows: list[list[str]] | list[tuple[str, ...]]) -> str:
+def _table(head: list[str], rows: Sequence[Sequence[str]]) -> str:
     th = "".join(f"<th>{h}</th>" for h in head)
     body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
     return f'<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>'
@@ -687,7 +689,7 @@ def _phases_body(data: MissionData) -> str:
         except (KeyError, TypeError, ValueError):
             continue
     rows = [[html.escape(p), f"{t0:.2f}", f"{t1:.2f}", f"{t1 - t0:.2f}"] for p, t0, t1 in spans]
-    counts = {}
+    counts: dict[str, int] = {}
     for _, n in others:
         counts[n] = counts.get(n, 0) + 1
     out = _img(figure_phases(spans, others), "mission phases") + \

@@ -32,7 +32,7 @@ from skyscout.errors import ConfigError, InputError
 try:  # the viz extra
     import rerun as rr
 except ImportError:  # pragma: no cover - depends on the environment
-    rr = None
+    rr = None  # type: ignore[assignment]
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +95,7 @@ class RerunLogger:
         if hasattr(self._rec, "set_time"):  # rerun >= 0.23
             self._rec.set_time(TIMELINE, duration=t)
         else:  # pragma: no cover - rerun 0.18-0.22
-            self._rec.set_time_seconds(TIMELINE, t)
+            self._rec.set_time_seconds(TIMELINE, t)  # type: ignore[attr-defined]
 
     # -- items
     def log_frame(self, t: float, rgb: np.ndarray | None, depth_m: np.ndarray | None, T_world_camera: np.ndarray,
@@ -123,7 +123,7 @@ class RerunLogger:
             rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
             if rgb.ndim != 3 or rgb.shape[2] != 3:
                 raise InputError(f"rgb must be (H, W, 3) uint8, got shape {rgb.shape}")
-            img = rr.Image(rgb)
+            img: Any = rr.Image(rgb)  # an Image, or an EncodedImage once compressed
             if self.jpeg_quality is not None and hasattr(img, "compress"):
                 img = img.compress(jpeg_quality=int(self.jpeg_quality))
             self._rec.log("world/camera/image/rgb", img)

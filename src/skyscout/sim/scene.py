@@ -230,7 +230,8 @@ class Scene(_Model):
             height = wall.height or self.wall_height_m
             for j, op in enumerate(wall.openings):
                 if op.bottom >= height:
-                    raise ValueError(f"walls[{i}].openings[{j}].bottom ({op.bottom}) must be below the wall top ({height})")
+                    raise ValueError(
+                        f"walls[{i}].openings[{j}].bottom ({op.bottom}) must be below the wall top ({height})")
         _check_spawn(self)
         return self
 
@@ -393,7 +394,7 @@ def object_boxes(scene: Scene) -> list[Box3]:
                  (scene.sofas, _sofa_boxes), (scene.shelves, _shelf_boxes))
     for items, compile_one in compilers:
         for i, item in enumerate(items):
-            out += compile_one(i, item)
+            out += compile_one(i, item)  # type: ignore[arg-type]  # each kind with its own compiler
     return out
 
 

@@ -14,8 +14,8 @@ import numpy as np
 
 from skyscout.config import SimConfig
 from skyscout.errors import SimulationError
-from skyscout.messages import GroundTruth, Message
 from skyscout.geometry import make_T, quat_wxyz_to_matrix
+from skyscout.messages import GroundTruth, Message
 from skyscout.sim.crash import Crash, CrashDetector
 from skyscout.sim.gl import create_gl_context
 from skyscout.sim.scene import Scene, scene_to_mjcf
@@ -113,6 +113,7 @@ class Simulator:
         if k % self._range_every == 0:
             out.append(self.rangefinder.sample(d, t))
         if cam_due:
+            assert self.camera is not None  # cam_due says so
             t0 = time.perf_counter()
             out.append(self.camera.sample(d, t))
             if self.timings is not None:

@@ -115,7 +115,9 @@ class SlamBackend:
         cloud = depth_cloud(frame.depth_m, K, m.pixel_stride, m.max_range_m, m.min_range_m, m.cloud_voxel_m)
         map_ms = 1e3 * (time.perf_counter() - t_map0)
         t_mem0 = time.perf_counter()
-        node = self.memory.add(frame.t, T_map, self.odometry.last_features, cloud,  # §4.1.2 new node in STM
+        feats = self.odometry.last_features
+        assert feats is not None  # the odometry has just run on this frame
+        node = self.memory.add(frame.t, T_map, feats, cloud,  # §4.1.2 new node in STM
                                information=self._link_information())
         self.node_odometry[node.id] = (frame.t, odo.pose.copy())
         self._last_node, self._reset_since_node = (frame.t, odo.pose.copy()), False

@@ -43,8 +43,8 @@ class FeatureExtractor:
 
     def __init__(self, config: OdometryConfig | None = None) -> None:
         self.config = config or OdometryConfig()
-        self._orb = cv2.ORB_create(nfeatures=self.config.max_features, nlevels=1, edgeThreshold=ORB_PATCH,
-                                   patchSize=ORB_PATCH)
+        self._orb = cv2.ORB_create(  # type: ignore[attr-defined]  # missing from OpenCV's stubs
+            nfeatures=self.config.max_features, nlevels=1, edgeThreshold=ORB_PATCH, patchSize=ORB_PATCH)
         self._kernel = np.ones((3, 3), np.uint8)
 
     def valid_mask(self, depth_m: np.ndarray) -> np.ndarray:
@@ -82,7 +82,7 @@ class FeatureExtractor:
             criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 10, 0.03)
             corners = cv2.cornerSubPix(gray, corners, (3, 3), (-1, -1), criteria)
         pts = corners.reshape(-1, 2)
-        kps = cv2.KeyPoint.convert(np.ascontiguousarray(pts, dtype=np.float32), float(ORB_PATCH))
+        kps = cv2.KeyPoint.convert(np.ascontiguousarray(pts, dtype=np.float32), float(ORB_PATCH))  # type: ignore[call-overload]
         kps, desc = self._orb.compute(gray, kps)
         if desc is None or len(kps) == 0:
             return Features.empty()

@@ -275,10 +275,12 @@ class LoopClosureDetector:
                 break
             v = verify(query.features, self.memory.node(cand_id).features, K, c, self.odometry_config)
             if v.ok and c.check_prior:  # rule V2
+                assert v.T_candidate_query is not None  # ok says so
                 reason = self.check_prior(node_id, cand_id, v.T_candidate_query)
                 if reason:
                     v = Verification(None, v.matches, v.inliers, reason)
-            link = None if not v.ok else Link("loop", cand_id, node_id, v.T_candidate_query, self.information)
+            link = None if not v.ok or v.T_candidate_query is None else Link(  # ok implies a pose
+                "loop", cand_id, node_id, v.T_candidate_query, self.information)
             if link is not None and confirm:  # rule V3
                 T_wq = self.memory.node(cand_id).T_world_camera @ v.T_candidate_query
                 if pending is None:

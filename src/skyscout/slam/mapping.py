@@ -291,8 +291,9 @@ class OccupancyMap3D:
                             t.getClampingThresMaxLog(), t.getOccupancyThresLog())
         placed = [(T, transform_points(T, cloud)) for T, cloud in nodes]
         finite = [np.all(np.isfinite(p), axis=1) for _, p in placed]
-        result = assemble(((T[:3, 3], p[f]) for (T, p), f in zip(placed, finite)), float(self.config.resolution_m),
-                          self.config.max_range_m, model, self.config.assembly_max_voxels)
+        result = assemble(((T[:3, 3], p[f]) for (T, p), f in zip(placed, finite, strict=True)),
+                          float(self.config.resolution_m), self.config.max_range_m, model,
+                          self.config.assembly_max_voxels)
         if result is None:
             log.info("map assembly: the box is too big for the compiled pass; inserting through OctoMap")
             n = self.rebuild(nodes)
@@ -359,10 +360,11 @@ class OccupancyMap3D:
         cached until the tree changes (read-only arrays): the post-flight metrics and grid share one pass."""
         if self.tree.size() == 0:
             return np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=bool)
-        whole = bbx_min is None or bbx_max is None
+        box = None if bbx_min is None or bbx_max is None else (bbx_min, bbx_max)
+        whole = box is None
         if whole and self._leaves_cache is not None and self._leaves_cache[0] == self._revision:
             return self._leaves_cache[1]
-        out = self._iterate_leaves(None if whole else (bbx_min, bbx_max))
+        out = self._iterate_leaves(box)
         if whole:
             for a in out:
                 a.flags.writeable = False

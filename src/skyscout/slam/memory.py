@@ -242,7 +242,8 @@ class Memory:
         for nid, node in self._nodes.items():
             self._write_node(node, "stm" if nid in self._stm else "wm")
         meta = {"next_id": str(self._next_id), "last_id": "" if self._last_id is None else str(self._last_id),
-                "last_path_m": repr(self._last_path_m), "odometry_information": self.odometry_information.tobytes().hex()}
+                "last_path_m": repr(self._last_path_m),
+                "odometry_information": self.odometry_information.tobytes().hex()}
         self._db.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)", list(meta.items()))
         self._db.commit()
 
@@ -330,7 +331,7 @@ class Memory:
         owner = np.repeat(np.arange(len(ids)), sizes)
         rare = np.bincount(owner, weights=(voc.df(words) <= self.config.rare_df).astype(float), minlength=len(ids))
         frac = rare / np.maximum(sizes, 1)
-        return {i: float(self._nodes[i].weight + self.config.rare_weight * f) for i, f in zip(ids, frac)}
+        return {i: float(self._nodes[i].weight + self.config.rare_weight * f) for i, f in zip(ids, frac, strict=True)}
 
     # ------------------------------------------------------------------ updates
     def add(self, t: float, T_world_camera: np.ndarray, features: Features, cloud: np.ndarray | None = None,
@@ -493,6 +494,7 @@ class Memory:
         def arr(b: bytes, dtype: type, shape: tuple[int, ...]) -> np.ndarray:
             return np.frombuffer(b, dtype).reshape(shape).copy()
 
-        feats = Features(arr(uv, np.float64, (n, 2)), arr(xyz, np.float64, (n, 3)), arr(desc, np.uint8, (n, DESC_BYTES)))
+        feats = Features(arr(uv, np.float64, (n, 2)), arr(xyz, np.float64, (n, 3)),
+                         arr(desc, np.uint8, (n, DESC_BYTES)))
         return Node(nid, float(t), arr(pose, np.float64, (4, 4)), feats, arr(words, np.int64, (n,)),
                     arr(cloud, np.float32, (m, 3)), int(weight), float(path_m))

@@ -298,6 +298,7 @@ class RgbdOdometry:
             if c.bundle_adjustment and len(self.keyframes) >= 1:
                 T = self._bundle_adjust(T, feats.uv[fi_in], feats.xyz_c[fi_in, 2], mrows_in, K)
             self._add_keyframe(T, feats, fi_in, mrows_in)
+        assert self._T_last is not None and self._t_last is not None  # tracking: initialised
         if est.R_vision_world_camera is not None:
             self.gyro_frames += 1
             # bias: what the images alone say against the gyro's prediction, integrated slowly
@@ -381,17 +382,20 @@ class RgbdOdometry:
         obs_ids = [kf.point_ids for kf in window] + [self.map.ids[mrows_cur]]
         obs_uv = [kf.uv for kf in window] + [uv_cur]
         obs_z = [kf.z for kf in window] + [z_cur]
-        pose_idx, rows, uv, z = [], [], [], []
-        for k, (ids, u, zz) in enumerate(zip(obs_ids, obs_uv, obs_z)):
+        idx_parts: list[np.ndarray] = []
+        row_parts: list[np.ndarray] = []
+        uv_parts: list[np.ndarray] = []
+        z_parts: list[np.ndarray] = []
+        for k, (ids, u, zz) in enumerate(zip(obs_ids, obs_uv, obs_z, strict=True)):
             r, ok = self.map.rows(ids)
-            pose_idx.append(np.full(int(ok.sum()), k))
-            rows.append(r[ok])
-            uv.append(u[ok])
-            z.append(zz[ok])
-        pose_idx = np.concatenate(pose_idx)
-        rows = np.concatenate(rows)
-        uv = np.concatenate(uv)
-        z = np.concatenate(z)
+            idx_parts.append(np.full(int(ok.sum()), k))
+            row_parts.append(r[ok])
+            uv_parts.append(u[ok])
+            z_parts.append(zz[ok])
+        pose_idx = np.concatenate(idx_parts)
+        rows = np.concatenate(row_parts)
+        uv = np.concatenate(uv_parts)
+        z = np.concatenate(z_parts)
         if rows.size < 10:
             return T_cur
         pts_rows, point_idx = np.unique(rows, return_inverse=True)

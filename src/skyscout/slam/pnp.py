@@ -72,7 +72,10 @@ def estimate_pose(
         return none
     Km = K.K
     guess = T_guess_world_camera is not None
-    rvec, tvec = rvec_tvec(invert_T(T_guess_world_camera)) if guess else (np.zeros((3, 1)), np.zeros((3, 1)))
+    if T_guess_world_camera is not None:
+        rvec, tvec = rvec_tvec(invert_T(T_guess_world_camera))
+    else:
+        rvec, tvec = np.zeros((3, 1)), np.zeros((3, 1))
     try:
         ok, rvec, tvec, inl = cv2.solvePnPRansac(
             obj, img, Km, None, rvec, tvec, useExtrinsicGuess=guess, iterationsCount=c.pnp_iterations,
@@ -84,7 +87,7 @@ def estimate_pose(
         return none
     inl = inl.reshape(-1)
     if c.refine_lm:
-        rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], Km, None, rvec, tvec)
+        rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], Km, None, rvec, tvec)  # type: ignore[index]  # int indices
     # re-count inliers with the refined pose over all matches
     proj, _ = cv2.projectPoints(obj, rvec, tvec, Km, None)
     err = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)

@@ -110,7 +110,7 @@ def read_ctun_csv(
         log.info("%s: no times in the log, CTUN rows taken at %.0f Hz", p, rate_hz)
     samples = tuple(
         RangeSample(float(ti), float(si), min_range_m=min_range_m, max_range_m=max_range_m)
-        for ti, si in zip(times, sonar)
+        for ti, si in zip(times, sonar, strict=True)
     )
     return CtunLog(p, samples, np.array(baro), np.radians(np.array(att)), np.array(line), timed, malformed)
 
@@ -151,7 +151,7 @@ def run_height_on_log(source: CtunLog | str | Path, config: HeightConfig | None 
     ctun = source if isinstance(source, CtunLog) else read_ctun_csv(source)
     est = HeightEstimator(config or log_height_config())
     ts, hs = [], []
-    for sample, baro, rpy in zip(ctun.samples, ctun.baro_alt_m, ctun.attitude_rad):
+    for sample, baro, rpy in zip(ctun.samples, ctun.baro_alt_m, ctun.attitude_rad, strict=False):
         if math.isfinite(sample.t) and math.isfinite(baro):
             r, pch, y = (0.0 if not math.isfinite(a) else float(a) for a in rpy)
             R = euler_to_matrix(r, pch, y)
@@ -165,5 +165,6 @@ def run_height_on_log(source: CtunLog | str | Path, config: HeightConfig | None 
         k: v for k, v in stats.items() if v and k not in ("accepted", "carried_by_odometry", "imu_dropped")
     }
     return LogRun(
-        ctun.path, len(ctun.samples), est.stats.accepted, rejected, ctun.malformed_rows, stats, np.array(ts), np.array(hs)
+        ctun.path, len(ctun.samples), est.stats.accepted, rejected, ctun.malformed_rows, stats, np.array(ts),
+        np.array(hs),
     )

@@ -144,12 +144,16 @@ def _is_bag(p: Path) -> bool:
     return (p.is_dir() and ((p / "metadata.yaml").is_file() or any(p.glob("*.mcap")))) or p.suffix == ".bag"
 
 
+def _sim(s: str, st: Settings, n: int | None, tmax: float, wps: np.ndarray | None = None) -> SimFrames:
+    return SimFrames(s[len(SIM_PREFIX):], st, wps, tmax)
+
+
 # the explicit registry: name -> (does this path look like it, constructor)
 REGISTRY: dict[str, tuple[Callable[[str], bool], Callable[..., FrameSource]]] = {
-    "sim": (lambda s: s.startswith(SIM_PREFIX), lambda s, st, n, tmax, wps=None: SimFrames(s[len(SIM_PREFIX):], st,
-                                                                                         wps, tmax)),
+    "sim": (lambda s: s.startswith(SIM_PREFIX), _sim),
     # before "bag": realsense:FILE.bag is the camera's own recording, not a ROS bag of skyscout topics
-    "realsense": (lambda s: s == "realsense" or s.startswith("realsense:"), lambda s, st, n, tmax: _realsense(s, st, n)),
+    "realsense": (lambda s: s == "realsense" or s.startswith("realsense:"),
+                  lambda s, st, n, tmax: _realsense(s, st, n)),
     "tum": (lambda s: (Path(s) / "rgb.txt").is_file(), lambda s, st, n, tmax: TumFrames(Path(s), st, n)),
     "bag": (lambda s: _is_bag(Path(s)), lambda s, st, n, tmax: BagFrames(Path(s), st, n)),
     "run": (lambda s: _is_bag(Path(s) / "bag"), lambda s, st, n, tmax: BagFrames(Path(s) / "bag", st, n)),

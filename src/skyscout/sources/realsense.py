@@ -6,9 +6,9 @@ librealsense 2.57, ROS 2 ``.db3`` files (``rs.recorder`` 2.59 refuses any other 
 ``pyrealsense2`` is the optional ``realsense`` extra (``pip install 'skyscout[realsense]'``) and is imported
 only when a camera is opened. Depth is aligned to the colour camera (``rs.align``; skipped when both streams
 already share intrinsics and have identity extrinsics, as aligning would only add rounding holes): the
-frame's depth is on the colour pixel grid, with the colour intrinsics, in metres along the optical axis (0 = invalid), as every
-skyscout ``RgbdFrame``. Time: the frame timestamp in seconds; live cameras use the global time domain (the
-host clock), so UART and MAVLink readings stamped with ``time.time()`` share its clock.
+frame's depth is on the colour pixel grid, with the colour intrinsics, in metres along the optical axis
+(0 = invalid), as every skyscout ``RgbdFrame``. Time: the frame timestamp in seconds; live cameras use the
+global time domain (the host clock), so UART and MAVLink readings stamped with ``time.time()`` share its clock.
 """
 
 from __future__ import annotations

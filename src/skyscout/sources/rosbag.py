@@ -226,7 +226,7 @@ def range_to_ros(sample: RangeSample) -> RosMessage:
         value = _float32_field(sample.range_m, "RangeSample.range_m")
     return _Range(
         header=_header(_seconds_to_ns(sample.t), FRAME_RANGEFINDER),
-        radiation_type=_Range.INFRARED,
+        radiation_type=_Range.INFRARED,  # type: ignore[attr-defined]  # a typestore class
         field_of_view=RANGEFINDER_FOV_RAD,
         min_range=_float32_field(sample.min_range_m, "RangeSample.min_range_m"),
         max_range=_float32_field(sample.max_range_m, "RangeSample.max_range_m"),
@@ -304,7 +304,7 @@ def _pixels(msg: RosMessage, dtype: type, channels: int) -> np.ndarray:
     if step < row_bytes or data.size != step * height:
         raise ValueError(f"{msg.encoding} image {width}x{height}, step {step}: {data.size} data bytes")
     rows = np.ascontiguousarray(data.reshape(height, step)[:, :row_bytes])
-    out = rows.view(pixel).astype(dtype)  # astype copies, so the result never aliases the message
+    out: np.ndarray = rows.view(pixel).astype(dtype)  # astype copies, so the result never aliases the message
     return out.reshape((height, width, channels) if channels > 1 else (height, width))
 
 
@@ -624,7 +624,7 @@ class BagReader:
             t.groundtruth_odom: ("groundtruth", "nav_msgs/msg/Odometry"),
         }
 
-    def _select(self, reader: Reader) -> dict[int, str]:
+    def _select(self, reader: Reader | Ros1Reader) -> dict[int, str]:
         """connection id -> kind, for the connections this reader understands."""
         kinds = self._kinds()
         selected: dict[int, str] = {}
@@ -693,7 +693,8 @@ class BagReader:
             self._warned_distortion = True
         return ros_msg, item
 
-    def _records(self, reader: Reader, wanted: list[Connection]) -> Iterator[tuple[Connection, int, bytes]]:
+    def _records(self, reader: Reader | Ros1Reader, wanted: list[Connection]
+                 ) -> Iterator[tuple[Connection, int, bytes]]:
         """The raw records, with storage-level corruption (a broken chunk) raised as ``InputError``."""
         records = reader.messages(connections=wanted)
         while True:

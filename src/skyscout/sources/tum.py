@@ -84,7 +84,7 @@ def read_camera_file(folder: Path, width: int = 640, height: int = 480) -> Camer
                 raise InputError(f"{path}: cannot parse line {line!r}") from exc
         if not values and len(numbers) >= 4:
             keys = ("fx", "fy", "cx", "cy", "depth_scale")
-            values = dict(zip(keys, numbers))
+            values = dict(zip(keys, numbers, strict=False))
         missing = [k for k in ("fx", "fy", "cx", "cy") if k not in values]
         if missing:
             raise InputError(f"{path}: missing {', '.join(missing)} (expected fx fy cx cy depth_scale)")
@@ -203,7 +203,8 @@ class TumRgbdReader:
         unpaired = np.setdiff1d(np.arange(len(rgb)), ia)
         for i in unpaired:
             self._skip(rgb[i][0], "no_depth_partner")
-        self.pairs: list[tuple[float, str, str]] = [(rgb[i][0], rgb[i][1], depth[j][1]) for i, j in zip(ia, ib)]
+        self.pairs: list[tuple[float, str, str]] = [(rgb[i][0], rgb[i][1], depth[j][1])
+                                                    for i, j in zip(ia, ib, strict=True)]
         self.yielded = 0
 
         gt_path = self.folder / "groundtruth.txt"

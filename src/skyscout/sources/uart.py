@@ -84,7 +84,8 @@ def encode_range(timestamp_us: int, range_mm: int, status: int = 0) -> bytes:
 
 def encode_imu(timestamp_us: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray) -> bytes:
     """An IMU frame (body FLU, float32)."""
-    return encode_frame(TYPE_IMU, timestamp_us, _IMU.pack(*np.asarray(gyro_rad_s, float), *np.asarray(accel_m_s2, float)))
+    payload = _IMU.pack(*np.asarray(gyro_rad_s, float), *np.asarray(accel_m_s2, float))
+    return encode_frame(TYPE_IMU, timestamp_us, payload)
 
 
 @dataclass
@@ -200,7 +201,8 @@ class ClockAligner:
         self.offset_s: float | None = None
 
     def device_seconds(self, timestamp_us: int) -> float:
-        if self._last_raw is not None and timestamp_us < self._last_raw and self._last_raw - timestamp_us > self.WRAP // 2:
+        last = self._last_raw
+        if last is not None and timestamp_us < last and last - timestamp_us > self.WRAP // 2:
             self._wraps += 1
         self._last_raw = timestamp_us
         return (timestamp_us + self._wraps * self.WRAP) * 1e-6

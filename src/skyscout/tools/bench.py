@@ -35,6 +35,7 @@ def _one_run(scene_name: str, settings: Settings, seconds: float) -> dict[str, f
     finally:
         flight.close()
     timings = flight.sim.timings
+    assert timings is not None  # the benchmark's simulator times its blocks
     return {
         "realtime_factor": flight.t / wall,
         "render_ms": 1e3 * statistics.median(timings["render"]),

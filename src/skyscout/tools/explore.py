@@ -26,7 +26,7 @@ from skyscout.config import Settings
 from skyscout.errors import SceneError
 from skyscout.flight import SimFlight, groundtruth_vision
 from skyscout.geometry import matrix_to_euler, wrap_angle
-from skyscout.messages import GroundTruth, Message, PoseEstimate
+from skyscout.messages import GroundTruth, Message, PoseEstimate, RgbdFrame
 from skyscout.mission import Mission, Phase
 from skyscout.runs import RunFolder
 from skyscout.sim.groundtruth import distance_to_boxes, object_boxes, observable_surface_voxels, occupancy_grid
@@ -110,7 +110,7 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     def on_messages(msgs: list[Message], gt: GroundTruth | None) -> None:
         for m in msgs:
             out = stack.on_message(m, None if gt is None else gt.T_world_body)
-            if out is not None:  # an RGB-D frame
+            if out is not None and isinstance(m, RgbdFrame):  # only an RGB-D frame has an output
                 state["lost"] = out.lost
                 if rr is not None and gt is not None:
                     rr.log_frame(m.t, m.rgb, m.depth_m, gt.T_world_body @ stack.T_body_camera, m.intrinsics)
@@ -233,8 +233,8 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
     mc, m = settings.mission, settings.slam.mapping
     z = mc.takeoff_altitude_m
     c = mission.counters
-    sim = {"similarity": None, "complete": False, "completeness": None, "completeness_2vox": None,
-           "coverage_2d": None}
+    sim: dict[str, float | bool | None] = {"similarity": None, "complete": False, "completeness": None,
+                                           "completeness_2vox": None, "coverage_2d": None}
     if grid is not None:
         cmp = compare_with_ground_truth(grid, occupancy_grid(scene, z, m.resolution_m))
         truth = observable_surface_voxels(scene, max(m.z_min_m, z - 0.5), z + 0.5, m.resolution_m)
@@ -252,8 +252,8 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
                "completeness_2vox": loose.ratio, "coverage_2d": float(seen.sum()) / max(int(inside.sum()), 1)}
     T = np.array(traj).reshape(-1, 17)
     flying = (T[:, 3] > 0.3) & np.isfinite(T[:, 5])
-    rmse_cm = {"x": None, "y": None, "z": None}
-    rmse_deg = {"roll": None, "pitch": None, "yaw": None}
+    rmse_cm: dict[str, float | None] = {"x": None, "y": None, "z": None}
+    rmse_deg: dict[str, float | None] = {"roll": None, "pitch": None, "yaw": None}
     if flying.any() and estimator == "full":
         d = T[flying]
         err = d[:, 5:8] - d[:, 1:4]

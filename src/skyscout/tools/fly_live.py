@@ -173,6 +173,7 @@ class LiveSensors:
 
     def _run_uart(self) -> None:
         try:
+            assert self.uart is not None  # started only with a UART
             while not self._stop.is_set():
                 for m in self.uart.poll():
                     self._q.put(m)
@@ -213,9 +214,9 @@ def open_source(settings: Settings, source: str) -> tuple[Iterable[Message], Cal
     if source == "realsense" or source.startswith("realsense:"):
         from skyscout.sources.realsense import parse_spec
 
-        bag = parse_spec(source)
-        live = LiveSensors(settings, use_uart=fly.rangefinder == "uart" and bag is None, bag=bag)
-        if bag is None:  # RealSense global time and UART: the host clock; capture order within 50 ms
+        recording = parse_spec(source)
+        live = LiveSensors(settings, use_uart=fly.rangefinder == "uart" and recording is None, bag=recording)
+        if recording is None:  # RealSense global time and UART: the host clock; capture order within 50 ms
             return reorder(live, REORDER_WINDOW_S), time.time, live.close, "realsense"
         pacer = Pacer(iter(live), fly.replay_speed)
         return pacer, pacer.now, live.close, "realsense"
@@ -347,6 +348,7 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
                 next_mission = t + 1.0 / hw.fly.mission_rate_hz
                 pos = None if fused is None else np.array(fused.position_m)
                 yaw = 0.0 if fused is None else float(fused.euler_rad[2])
+                assert ready_since is not None  # the mission starts when the vehicle is ready
                 try:
                     mission.step(t - ready_since, pos, yaw, lost)  # the mission's clock starts when ready
                 except AutopilotError as exc:  # a refused command mid-flight (e.g. the vehicle's own failsafe)

@@ -37,7 +37,7 @@ def run_height_tests(
     rows = []
     for b in baselines:
         for t in tests:
-            mine = [r for (job, r) in zip(jobs, results) if job[0] == t and job[4] == b]
+            mine = [r for (job, r) in zip(jobs, results, strict=True) if job[0] == t and job[4] == b]
             rows.append(summarize(t, mine, mode, b))
             first = mine[0]
             plot_height_run(

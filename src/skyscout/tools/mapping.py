@@ -9,7 +9,6 @@ import json
 import logging
 import statistics
 import time
-
 from typing import Any
 
 import numpy as np
@@ -47,6 +46,7 @@ def build_map(path: str, settings: Settings, *, max_frames: int | None = None, m
 
     def consume(frame: RgbdFrame, T_world_camera: np.ndarray | None) -> bool:
         if slam.stats.frames == 0 and isinstance(src, SimFrames):
+            assert T_world_camera is not None  # the simulator gives its true pose
             slam.start_at(T_world_camera)  # the simulator's world frame: estimates need no alignment
         step = slam.update(frame)
         steps.append(step)

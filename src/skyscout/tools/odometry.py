@@ -58,6 +58,7 @@ def track(path: str, settings: Settings, max_frames: int | None = None, max_time
 
     def consume(frame: RgbdFrame, T_world_camera: np.ndarray | None) -> bool:
         if odo.frames == 0 and isinstance(src, SimFrames):
+            assert T_world_camera is not None  # the simulator gives its true pose
             odo.start_at(T_world_camera)  # start in the world frame: the estimate needs no alignment
         out.add(odo, frame)
         return max_frames is None or len(out.results) < max_frames

@@ -178,19 +178,19 @@ def _write(run: RunFolder, est: EstimateLog, gt_t: np.ndarray, gt_T: np.ndarray,
     ate_m = None
     if len(gt_t) and have:
         t_est = np.array([est.t[i] for i in have])
-        T_est = np.array([est.poses[i].T_world_body for i in have])
+        T_est = np.array([pose.T_world_body for pose in est.poses if pose is not None])  # in the order of have
         i_e, i_r = associate_times(t_est, gt_t, 0.02)
         if len(i_e):
             ate_m = ate(T_est[i_e], gt_T[i_r], align=False)[0]
-    lost = int(sum(est.lost))
+    n_lost = int(sum(est.lost))
     summary = {
         "run_dir": str(p),
         "bag": str(bag),
         "messages": counts,
         "bag_stats": dict(bag_stats),
         "frames": len(est.t),
-        "frames_lost": lost,
-        "tracked_ratio": round(1.0 - lost / max(len(est.t), 1), 4),
+        "frames_lost": n_lost,
+        "tracked_ratio": round(1.0 - n_lost / max(len(est.t), 1), 4),
         "estimates": len(have),
         "duration_s": round(est.t[-1] - est.t[0], 3) if est.t else 0.0,
         "ate_m": None if ate_m is None else round(ate_m, 4),
