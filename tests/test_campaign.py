@@ -67,6 +67,7 @@ def _ids(folder: Path) -> tuple[str, str]:
     return spec.experiments[0].ident, spec.experiments[1].ident
 
 
+@pytest.mark.slow
 def test_local_pool_runs_every_run_and_writes_results_and_report(local_run: tuple[Path, dict[str, Any]]) -> None:
     out, summary = local_run
     H, E = _ids(out.parent)
@@ -98,6 +99,7 @@ def test_local_pool_runs_every_run_and_writes_results_and_report(local_run: tupl
     assert (out / "figures" / f"map-{E}-best.png").is_file()
 
 
+@pytest.mark.slow
 def test_a_run_that_raises_or_times_out_is_failed_with_its_error_and_the_rest_finish(
         local_run: tuple[Path, dict[str, Any]]) -> None:
     out, _ = local_run
@@ -112,6 +114,7 @@ def test_a_run_that_raises_or_times_out_is_failed_with_its_error_and_the_rest_fi
     assert store.load(f"{H}--seed0002")["status"] == "ok"
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_results_for_the_same_seeds(
         local_run: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
     from dask.distributed import LocalCluster
@@ -134,6 +137,7 @@ def test_dask_local_cluster_gives_the_same_results_for_the_same_seeds(
     assert local[f"{H}--seed0001"] != local[f"{H}--seed0002"]
 
 
+@pytest.mark.slow
 def test_killed_campaign_resumes_and_runs_only_the_missing_runs(tmp_path: Path) -> None:
     _write_scenes(tmp_path)
     spec = tmp_path / "resume.yaml"

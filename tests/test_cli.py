@@ -27,6 +27,7 @@ def test_version_and_help(tmp_path, skyscout_cli: SkyscoutCli):
         assert r.returncode == 0 and "Usage" in r.stdout, cmd
 
 
+@pytest.mark.slow
 def test_sim_fly_json_writes_a_run_folder(tmp_path, skyscout_cli: SkyscoutCli):
     r = skyscout_cli("sim", "fly", "--scene", "room", "--waypoints", "2.5,3.75,1.0", "--seed", "3", "--json",
                      cwd=tmp_path)
@@ -101,6 +102,7 @@ def test_recorded_bag_reads_back_with_the_same_messages(tmp_path):
             assert np.allclose(a.T_world_body, b.T_world_body, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_a_crashed_flight_exits_1_with_its_summary(tmp_path):
     """A flight into the wall: the summary says crashed and the exit code says so too (scripts check it)."""
     import json

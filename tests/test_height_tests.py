@@ -18,6 +18,7 @@ KEYS = {
 }  # fmt: skip
 
 
+@pytest.mark.slow
 def test_height_test_cli_runs_two_runs_of_the_first_and_last_test_and_its_json_has_every_key(tmp_path):
     # tests 1 (flat floor) and 5 (tables under the path); test 4 flies below, all five in the 30-run experiment
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
@@ -41,6 +42,7 @@ def test_height_test_cli_runs_two_runs_of_the_first_and_last_test_and_its_json_h
     assert (run / "table2.txt").is_file() and (run / "test5_hough_seed0.png").is_file()
 
 
+@pytest.mark.slow
 def test_objects_under_the_path_are_rejected_and_do_not_bend_the_height():
     run = run_height_flight(HEIGHT_TESTS[3], 1, Settings(), Settings().height)
     over_table = ~run.accepted

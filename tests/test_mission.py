@@ -37,6 +37,7 @@ SMALL_ROOM = {  # 5 x 4 m, one crate: a mission that finishes in about a minute 
 
 
 
+@pytest.mark.slow
 def test_groundtruth_mission_explores_a_small_room_and_lands_home(tmp_path: Path, skyscout_cli: SkyscoutCli) -> None:
     scene = tmp_path / "small.yaml"
     scene.write_text(yaml.safe_dump(SMALL_ROOM))

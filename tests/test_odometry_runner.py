@@ -61,6 +61,7 @@ def ten_second_flight() -> dict:
     return {"track": track, "summary": summarize(track)}
 
 
+@pytest.mark.slow
 def test_simulated_10_s_flight_is_tracked_under_1_cm(ten_second_flight: dict) -> None:
     s, track = ten_second_flight["summary"], ten_second_flight["track"]
     assert s["frames"] == 300  # 10 s at 30 Hz
@@ -75,6 +76,7 @@ def test_simulated_10_s_flight_is_tracked_under_1_cm(ten_second_flight: dict) ->
     assert np.linalg.norm(est[:, :3, 3] - gt[:, :3, 3], axis=1).max() < 0.02 * path_m
 
 
+@pytest.mark.slow
 def test_cli_json_keys_tum_files_and_evo_agreement(tmp_path: Path, skyscout_cli: SkyscoutCli) -> None:
     r = skyscout_cli("odometry", "sim:room", "--max-frames", "60", "--json", "--set", f"run.runs_dir={tmp_path}",
                  cwd=tmp_path)

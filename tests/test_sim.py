@@ -96,6 +96,7 @@ def test_depth_at_a_known_wall_equals_its_distance():
 
 
 
+@pytest.mark.slow
 def test_injected_blackouts_darken_the_colour_image_and_keep_the_depth():
     """sim.camera.blackouts_per_min: Poisson onsets, each black for blackout_s; depth unchanged; seeded."""
     scene = parse_scene(WALL_SCENE)
@@ -155,6 +156,7 @@ def test_rates_that_do_not_divide_the_physics_rate_are_rejected(room):
         Simulator(room, load_settings(None, ["sim.physics_rate_hz=1000"]).sim, seed=0, render=False)
 
 
+@pytest.mark.slow
 def test_controller_reaches_and_holds_a_waypoint(room):
     flight = SimFlight(room, load_settings(None, ["run.seed=4"]))
     ap = flight.autopilot
@@ -175,6 +177,7 @@ def test_controller_reaches_and_holds_a_waypoint(room):
     assert math.atan2(T[1, 0], T[0, 0]) == pytest.approx(0.5, abs=math.radians(3))
 
 
+@pytest.mark.slow
 def test_flying_into_a_wall_is_a_crash(room):
     s = Settings()
     result = fly_waypoints(room, s, np.array([[1.5, 3.75, 1.0], [-2.0, 3.75, 1.0]]), max_time_s=40)
@@ -183,6 +186,7 @@ def test_flying_into_a_wall_is_a_crash(room):
     assert result.trajectory[-1, 1] < 0.5  # the airframe (0.32 m half-span) touched the inner face x = 0
 
 
+@pytest.mark.slow
 def test_same_seed_same_run_bit_for_bit(room):
     def run(seed: int) -> tuple[np.ndarray, np.ndarray]:
         r = fly_waypoints(room, load_settings(None, [f"run.seed={seed}"]), np.array([[2.5, 3.0, 1.0]]), max_time_s=8)
@@ -194,6 +198,7 @@ def test_same_seed_same_run_bit_for_bit(room):
     assert not np.array_equal(a[:, 1:4], c[:, 1:4])
 
 
+@pytest.mark.slow
 def test_arming_needs_vision_and_vision_loss_lands(room):
     def vision_until_6_s(gt):  # the vision stream stops at t = 6 s
         return PoseEstimate(gt.t, gt.T_world_body) if gt.t < 6.0 else None
@@ -217,6 +222,7 @@ def test_arming_needs_vision_and_vision_loss_lands(room):
     assert np.linalg.norm(p[:2] - [room.spawn.x, room.spawn.y]) < 0.5  # where it believed it was
 
 
+@pytest.mark.slow
 def test_landing_is_detected_although_the_vision_height_jitters_on_the_ground(room):
     """On the floor the external-navigation z may jump by tens of cm (the rangefinder below its range): the
     land detector (ArduCopter's: throttle low, no acceleration, slow descent, 1 s) must still disarm."""

@@ -36,6 +36,7 @@ def loop_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return json.loads(r.stdout)
 
 
+@pytest.mark.slow
 def test_loop_flight_closes_its_loop_and_optimisation_lowers_the_ate(loop_run: dict) -> None:
     s = loop_run
     assert MAP_KEYS <= s.keys()
@@ -48,6 +49,7 @@ def test_loop_flight_closes_its_loop_and_optimisation_lowers_the_ate(loop_run: d
     assert 0.2 < s["completeness"] <= 1.0
 
 
+@pytest.mark.slow
 def test_run_folder_maps_round_trip(loop_run: dict) -> None:
     run = Path(loop_run["run_dir"])
     for name in ("map.bt", "map.pgm", "map.yaml", "map.png", "memory.db", "nodes_odometry.tum",
@@ -61,6 +63,7 @@ def test_run_folder_maps_round_trip(loop_run: dict) -> None:
     assert sum(lp["accepted"] for lp in loops) == loop_run["loop_closures"]["accepted"]
 
 
+@pytest.mark.slow
 def test_memory_of_the_run_reopens(loop_run: dict) -> None:
     mem = Memory.open(Path(loop_run["run_dir"]) / "memory.db")
     try:
