@@ -18,10 +18,11 @@ from skyscout.fusion import (
     selection_matrix,
     transition_matrix,
 )
-from skyscout.fusion.kalman import _DENSE_INDEX, _white_jerk_q
+from skyscout.fusion.kalman import _DENSE_INDEX
 from skyscout.fusion.synthetic import Motion, Trajectory, room_trajectory, simulate
 from skyscout.geometry import euler_to_matrix, make_T, matrix_to_quat_wxyz, quat_wxyz_to_euler
 from skyscout.messages import ImuSample, PoseEstimate
+from skyscout.process_noise import white_jerk_q
 
 S = ObservationStatus
 
@@ -93,7 +94,7 @@ def test_block_filter_equals_dense_18_state_filter(flight):
                 F = transition_matrix(dt)
                 Q = np.zeros((18, 18))
                 for a in range(6):
-                    Q[np.ix_(_DENSE_INDEX[a], _DENSE_INDEX[a])] = q[a] * _white_jerk_q(dt)
+                    Q[np.ix_(_DENSE_INDEX[a], _DENSE_INDEX[a])] = q[a] * white_jerk_q(dt)
                 x, P = F @ x, F @ P @ F.T + Q
                 t_last = m.t
         if isinstance(m, ImuSample):

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 
@@ -44,6 +46,24 @@ def test_transforms_invert_and_compose():
 def test_wrap_angle():
     assert g.wrap_angle(3 * np.pi) == pytest.approx(-np.pi)
     assert np.allclose(g.wrap_angle(np.array([0.1, -7.0])), [0.1, -7.0 + 2 * np.pi])
+
+
+def test_wrap_angle_including_pi_keeps_plus_pi_and_is_the_fusion_filters_former_wrap_bit_for_bit():
+    assert g.wrap_angle(math.pi, include_pi=True) == math.pi and g.wrap_angle(math.pi) == -math.pi
+    assert g.wrap_angle(-math.pi, include_pi=True) == math.pi
+    assert g.wrap_angle(3 * math.pi, include_pi=True) == pytest.approx(math.pi)
+    a = np.random.default_rng(5).uniform(-20.0, 20.0, 1000)
+    former = math.pi - np.remainder(math.pi - a, 2.0 * math.pi)  # fusion.kalman's wrap before the merge
+    assert np.array_equal(g.wrap_angle(a, include_pi=True), former)
+    assert all(g.wrap_angle(float(x), include_pi=True) == math.pi - (math.pi - float(x)) % (2.0 * math.pi)
+               for x in a[:50])
+    assert np.all((former > -math.pi) & (former <= math.pi))
+
+
+def test_camera_optical_frame_sits_at_the_mount_offset_looking_forward():
+    T = g.T_body_camera((0.10, 0.0, 0.05))
+    assert np.array_equal(T[:3, 3], [0.10, 0.0, 0.05]) and np.array_equal(T[:3, :3], g.R_BODY_OPTICAL)
+    assert np.allclose(T @ [0.0, 0.0, 2.0, 1.0], [2.10, 0.0, 0.05, 1.0])  # 2 m along the optical axis
 
 
 def test_enu_ned_is_an_involution_with_known_values():

@@ -31,6 +31,7 @@ from skyscout.height import (
 from skyscout.height.ground import GroundPlane
 from skyscout.height.synthetic import Box, Scene, Trajectory, replay, simulate_flight, takeoff_trajectory
 from skyscout.messages import PoseEstimate, RangeSample, RangeStatus
+from skyscout.process_noise import white_jerk_q
 
 PLANES = {
     "level": Plane.level(0.0),  # on a rho bin edge in both modes: the hardest case
@@ -150,6 +151,26 @@ def test_kalman_eq1_prediction_and_update() -> None:
     cv.set_acceleration(3.0)  # no IMU in this model
     cv.predict(1.0)
     assert cv.x[0] == pytest.approx(1.5) and cv.x[2] == 0.0
+
+
+@pytest.mark.parametrize("dt", [0.005, 0.0025, 1 / 30, 0.001, 0.1, 0.0123])
+def test_white_jerk_noise_is_its_integral_and_both_filters_former_matrices(dt: float) -> None:
+    """Q = integral over [0, dt] of v v', v(s) = (s^2 / 2, s, 1) (unit jerk through eq. 1): 3-point Gauss-Legendre
+    is exact for this degree-4 integrand. The fusion filter built Q with these products (bit for bit); the
+    height filter built it with powers, equal to rounding."""
+    nodes, weights = np.polynomial.legendre.leggauss(3)
+    s = 0.5 * dt * (nodes + 1.0)
+    v = np.stack([s * s / 2.0, s, np.ones_like(s)], axis=1)
+    integral = 0.5 * dt * np.einsum("k,ki,kj->ij", weights, v, v)
+    Q = white_jerk_q(dt)
+    np.testing.assert_allclose(Q, integral, rtol=1e-12, atol=0.0)
+    d2, d3 = dt * dt, dt * dt * dt
+    fusion_before = np.array([[d3 * d2 / 20.0, d2 * d2 / 8.0, d3 / 6.0], [d2 * d2 / 8.0, d3 / 3.0, d2 / 2.0],
+                              [d3 / 6.0, d2 / 2.0, dt]])
+    height_before = np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                              [dt**3 / 6, dt**2 / 2, dt]])
+    assert np.array_equal(Q, fusion_before)
+    np.testing.assert_allclose(Q, height_before, rtol=1e-15, atol=0.0)
 
 
 def test_filter_error_is_consistent_with_its_covariance() -> None:

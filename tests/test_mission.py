@@ -523,7 +523,7 @@ def test_a_goal_found_in_an_obstacle_on_the_way_is_dropped_for_good() -> None:
         asked.append((round(float(xy[0]), 3), round(float(xy[1]), 3), z))
         return not occupied["goal"]
 
-    stack = SimpleNamespace(settings=Settings(), last_vff=None, update_map=lambda p: None, is_reachable=is_reachable,
+    stack = SimpleNamespace(settings=Settings(), last_vff=None, update_map=lambda: None, is_reachable=is_reachable,
                             detect_frontiers=lambda p: None, stop=SimpleNamespace(latched=False), grid=None)
     events: list[tuple] = []
     mission = Mission(stack, _FakeAutopilot(), MissionConfig(), np.array([0.0, 0.0, 1.0]), 0.0,  # type: ignore[arg-type]

@@ -15,6 +15,12 @@ from numpy.typing import ArrayLike
 R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
+def T_body_camera(mount_offset_m: ArrayLike) -> np.ndarray:
+    """(4, 4) pose of the camera optical frame in the body (FLU) frame: forward-looking, at the mount offset
+    (``CameraConfig.mount_offset_m``)."""
+    return make_T(R_BODY_OPTICAL, np.asarray(mount_offset_m, dtype=np.float64))
+
+
 def quat_wxyz_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
     """(..., 4) unit quaternions w, x, y, z -> (..., 3, 3) rotation matrices."""
     q = np.asarray(quat_wxyz, dtype=np.float64)
@@ -102,8 +108,11 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
-def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray | float:
-    """Wrap to [-pi, pi)."""
+def wrap_angle(angle_rad: np.ndarray | float, *, include_pi: bool = False) -> np.ndarray | float:
+    """Wrap to [-pi, pi); ``include_pi``: to (-pi, pi] instead, +pi stays +pi (the fusion filter's angles and
+    innovations, docs/fusion.md)."""
+    if include_pi:  # no asarray: a scalar stays a Python scalar in the filter's per-sample updates
+        return math.pi - (math.pi - angle_rad) % (2.0 * math.pi)
     return (np.asarray(angle_rad) + np.pi) % (2 * np.pi) - np.pi
 
 

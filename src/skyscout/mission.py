@@ -143,7 +143,7 @@ class Mission:
             else:
                 if t >= self._next_replan:
                     self._next_replan = t + c.replan_period_s
-                    self.stack.update_map(position_m)
+                    self.stack.update_map()
                     if not self._plan_route(position_m):
                         self._route = None
                 if t >= self._next_plan:
@@ -198,7 +198,7 @@ class Mission:
             self._give_up(t, "timeout")
         if t >= self._next_replan or reached or self._goal is None:
             self._next_replan = t + c.replan_period_s
-            self.stack.update_map(position_m)
+            self.stack.update_map()
             if not reached and self._goal is not None and not self.stack.is_reachable(self._goal[:2], self._goal[2]):
                 self._drop_unreachable(t)  # §4.5 again on the map seen on the way: the goal is in an obstacle
             if reached or self._goal is None:

@@ -25,7 +25,7 @@ from skyscout.config import Settings
 from skyscout.errors import InputError
 from skyscout.explore.frontiers import FrontierDetector, FrontierResult
 from skyscout.fusion.kalman import FusionKalman
-from skyscout.geometry import R_BODY_OPTICAL, invert_T, make_T
+from skyscout.geometry import T_body_camera, invert_T
 from skyscout.height.estimator import HeightEstimate, HeightEstimator
 from skyscout.messages import ImuSample, PoseEstimate, RangeSample, RgbdFrame
 from skyscout.planning.reachability import ObstacleIndex, ReachabilityChecker
@@ -39,11 +39,6 @@ from skyscout.slam.pnp import rotation_deg
 log = logging.getLogger(__name__)
 
 Estimator = Literal["full", "groundtruth"]
-
-
-def T_body_camera_of(settings: Settings) -> np.ndarray:
-    """(4, 4) camera optical frame in the body (FLU) frame from the camera's mount offset."""
-    return make_T(R_BODY_OPTICAL, np.asarray(settings.sim.camera.mount_offset_m, dtype=np.float64))
 
 
 @dataclass(frozen=True)
@@ -62,7 +57,7 @@ class NavStack:
         self.settings = settings
         self.estimator = estimator
         self.use_height = use_height
-        self.T_body_camera = T_body_camera_of(settings)
+        self.T_body_camera = T_body_camera(settings.sim.camera.mount_offset_m)
         self._T_camera_body = invert_T(self.T_body_camera)
         self.slam = SlamBackend(settings.slam) if estimator == "full" else None
         self._map = OccupancyMap3D(settings.slam.mapping) if estimator == "groundtruth" else None
@@ -249,7 +244,7 @@ class NavStack:
         assert self._map is not None  # groundtruth mode
         return self._map
 
-    def update_map(self, position_m: np.ndarray | None = None) -> OccupancyGrid2D | None:
+    def update_map(self) -> OccupancyGrid2D | None:
         """The planner's snapshot: the 2-D grid (§4.4) and the obstacle index for reachability and VFF (§4.5).
 
         Obstacles are the occupied cells of the band, as columns at the flight altitude (2.5-D, §4.4)."""

@@ -189,16 +189,6 @@ class LinkStats:
     ekf_failsafes: int = 0  # "EKF Failsafe" STATUSTEXTs
     send_times: deque = field(default_factory=lambda: deque(maxlen=400))  # monotonic seconds of sent poses
 
-    def send_rate_hz(self, window_s: float = 2.0) -> float:
-        """Poses per second over the last ``window_s`` seconds of sending."""
-        times = list(self.send_times)
-        if len(times) < 2:
-            return 0.0
-        recent = [t for t in times if t >= times[-1] - window_s]
-        if len(recent) < 2 or recent[-1] <= recent[0]:
-            return 0.0
-        return (len(recent) - 1) / (recent[-1] - recent[0])
-
 
 @dataclass(frozen=True)
 class Readiness:
@@ -783,11 +773,6 @@ class MavlinkAutopilot:
     def land(self) -> None:
         """LAND mode: descend where the vehicle believes it is; it disarms on touchdown."""
         self.set_mode("LAND")
-        self._phase = FlightMode.LAND
-
-    def rtl(self) -> None:
-        """RTL mode: return to the take-off point and land."""
-        self.set_mode("RTL")
         self._phase = FlightMode.LAND
 
     def wait_disarmed(self, timeout_s: float | None = None, keep_alive: Callable[[], None] | None = None) -> None:

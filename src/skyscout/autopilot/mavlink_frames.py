@@ -17,17 +17,12 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from skyscout.geometry import make_T, matrix_to_euler, matrix_to_quat_wxyz
+from skyscout.geometry import make_T, matrix_to_euler, matrix_to_quat_wxyz, wrap_angle
 
 #: world ENU -> NED (x and y swap, z flips); symmetric and its own inverse
 R_NED_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 #: body FRD -> FLU (y and z flip); its own inverse
 R_FLU_FRD = np.diag([1.0, -1.0, -1.0])
-
-
-def wrap_pi(angle_rad: float) -> float:
-    """Wrap to [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def T_ned_frd_of(T_enu_flu: np.ndarray) -> np.ndarray:
@@ -70,9 +65,9 @@ def vector_flu_to_frd(v_flu: ArrayLike) -> np.ndarray:
 
 def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
     """Heading about +z up from east -> heading about +z down from north, wrapped to [-pi, pi)."""
-    return wrap_pi(math.pi / 2.0 - yaw_enu_rad)
+    return float(wrap_angle(math.pi / 2.0 - yaw_enu_rad))
 
 
 def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
     """Inverse of ``yaw_enu_to_ned`` (the map is its own inverse)."""
-    return wrap_pi(math.pi / 2.0 - yaw_ned_rad)
+    return float(wrap_angle(math.pi / 2.0 - yaw_ned_rad))

@@ -30,6 +30,7 @@ import numpy as np
 
 from skyscout.campaign.spec import CampaignSpec, Experiment
 from skyscout.experiments.height_tests import DISSERTATION_TABLE2, HEIGHT_TESTS
+from skyscout.report import lookup
 from skyscout.runs import atomic_write
 
 log = logging.getLogger(__name__)
@@ -44,14 +45,6 @@ def _stat(values: list[Any]) -> dict[str, Any]:
     if not v:
         return {"mean": None, "std": None, "n": 0}
     return {"mean": float(np.mean(v)), "std": float(np.std(v)), "n": len(v)}
-
-
-def _get(d: Any, *keys: str) -> Any:
-    for k in keys:
-        if not isinstance(d, dict):
-            return None
-        d = d.get(k)
-    return d
 
 
 def _by_experiment(spec: CampaignSpec, results: list[dict[str, Any]]) -> list[tuple[Experiment, list, list]]:
@@ -115,16 +108,16 @@ def aggregate(spec: CampaignSpec, results: list[dict[str, Any]]) -> dict[str, An
         t3.append(row3)
         if exp.estimator == "full":
             t4.append({**base, "scene": row3["scene"], "height_block": exp.use_height,
-                       "rmse_cm": {a: _stat([_get(m, "rmse_cm", a) for m in ms]) for a in "xyz"},
-                       "rmse_deg": {a: _stat([_get(m, "rmse_deg", a) for m in ms]) for a in ("roll", "pitch", "yaw")},
+                       "rmse_cm": {a: _stat([lookup(m, "rmse_cm", a) for m in ms]) for a in "xyz"},
+                       "rmse_deg": {a: _stat([lookup(m, "rmse_deg", a) for m in ms]) for a in ("roll", "pitch", "yaw")},
                        "dissertation": {"rmse_cm": diss.get("rmse_cm"), "rmse_deg": diss.get("rmse_deg")}})
             t5.append({**base, "scene": row3["scene"], "height_block": exp.use_height,
-                       "rmse_z_cm": _stat([_get(m, "rmse_cm", "z") for m in ms]),
+                       "rmse_z_cm": _stat([lookup(m, "rmse_cm", "z") for m in ms]),
                        "height_error_cm": _stat([m.get("height_error_cm") for m in ms]),
                        "exploration_time_s": row3["exploration_time_s"], "complete": row3["complete"],
                        "dissertation": None})
         names = sorted({b for m in ms for b in (m.get("block_ms") or {})})
-        blocks.append({"experiment": exp.ident, "blocks": {b: _stat([_get(m, "block_ms", b) for m in ms])
+        blocks.append({"experiment": exp.ident, "blocks": {b: _stat([lookup(m, "block_ms", b) for m in ms])
                                                            for b in names}})
     return {"table2": t2, "table3": t3, "table4": t4, "table5": t5, "block_ms": blocks, "failures": failures}
 
@@ -180,8 +173,8 @@ def tables(agg: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]], s
     for r in agg["table4"]:
         d = r["dissertation"]
         rows.append([r["scene"], "yes" if r["height_block"] else "no", f"{r['ok']}/{r['runs']}",
-                     *[f"{pm(r['rmse_cm'][a])} ({_v(_get(d, 'rmse_cm', a))})" for a in "xyz"],
-                     *[f"{pm(r['rmse_deg'][a])} ({_v(_get(d, 'rmse_deg', a))})" for a in ("roll", "pitch", "yaw")]])
+                     *[f"{pm(r['rmse_cm'][a])} ({_v(lookup(d, 'rmse_cm', a))})" for a in "xyz"],
+                     *[f"{pm(r['rmse_deg'][a])} ({_v(lookup(d, 'rmse_deg', a))})" for a in ("roll", "pitch", "yaw")]])
     if rows:
         out.append(("Table 4: pose RMSE of the full estimator (dissertation in brackets)",
                     ["scene", "height block", "runs ok", "x [cm]", "y [cm]", "z [cm]", "roll [deg]",
@@ -225,7 +218,7 @@ def tables(agg: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]], s
 
 
 def _explore_dir(result: dict[str, Any]) -> Path | None:
-    d = _get(result, "metrics", "run_dir")
+    d = lookup(result, "metrics", "run_dir")
     return Path(d) if d and (Path(d) / "metrics.json").is_file() else None
 
 

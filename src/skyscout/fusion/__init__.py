@@ -10,10 +10,9 @@ from skyscout.fusion.kalman import (
     pose_to_euler,
     selection_matrix,
     transition_matrix,
-    wrap_pi,
 )
 
 __all__ = [
     "FusedState", "FusionConfig", "FusionKalman", "FusionStats", "ObservationStatus", "imu_observation",
-    "pose_to_euler", "selection_matrix", "transition_matrix", "wrap_pi",
+    "pose_to_euler", "selection_matrix", "transition_matrix",
 ]  # fmt: skip

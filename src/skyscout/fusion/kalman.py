@@ -53,28 +53,18 @@ from scipy.stats import chi2
 
 from skyscout.errors import InputError
 from skyscout.fusion.config import FusionConfig
-from skyscout.geometry import euler_to_matrix, make_T
+from skyscout.geometry import euler_to_matrix, make_T, wrap_angle
 from skyscout.messages import ImuSample, PoseEstimate
+from skyscout.process_noise import white_jerk_q
 
 log = logging.getLogger(__name__)
 
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
 _AR6 = np.arange(6)
 _LIN = np.arange(3)  # x, y, z
 _ANG = np.arange(3, 6)  # roll, pitch, yaw
 # eq. 5 order of the internal (quantity, component) grid: dense index = group * 9 + component * 3 + axis
 _DENSE_INDEX = np.array([[(a // 3) * 9 + c * 3 + a % 3 for c in range(3)] for a in range(6)])
 _DENSE_FLAT = _DENSE_INDEX.reshape(-1)
-
-
-def wrap_pi(angle_rad: float) -> float:
-    """Wrap to (-pi, pi] (scalar)."""
-    return _PI - (_PI - angle_rad) % _TWO_PI
-
-
-def _wrap_pi_array(a: np.ndarray) -> np.ndarray:
-    return _PI - np.remainder(_PI - a, _TWO_PI)
 
 
 def transition_matrix(dt_s: float) -> np.ndarray:
@@ -103,15 +93,6 @@ def selection_matrix(kind: str) -> np.ndarray:
     for row, (a, c) in enumerate(picks[kind]):
         H[row, _DENSE_INDEX[a, c]] = 1.0
     return H
-
-
-def _white_jerk_q(dt: float) -> np.ndarray:
-    """Process noise of eq. 9 for unit white-jerk PSD, integrated over dt (the height filter's Q)."""
-    d2 = dt * dt
-    d3 = d2 * dt
-    return np.array(
-        [[d3 * d2 / 20.0, d2 * d2 / 8.0, d3 / 6.0], [d2 * d2 / 8.0, d3 / 3.0, d2 / 2.0], [d3 / 6.0, d2 / 2.0, dt]]
-    )
 
 
 def pose_to_euler(T_world_body: np.ndarray) -> tuple[float, float, float]:
@@ -369,8 +350,8 @@ class FusionKalman:
         angs = math.radians(c.vision_angle_std_deg) if angle_std_rad is None else angle_std_rad
         self._x[:] = 0.0
         self._x[:, 0] = vals
-        self._x[3, 0] = wrap_pi(self._x[3, 0])
-        self._x[5, 0] = wrap_pi(self._x[5, 0])
+        self._x[3, 0] = wrap_angle(self._x[3, 0], include_pi=True)
+        self._x[5, 0] = wrap_angle(self._x[5, 0], include_pi=True)
         self._x[_LIN, 1] = vel
         self._P[:] = 0.0
         self._P[_LIN, 0, 0] = ps**2
@@ -386,7 +367,7 @@ class FusionKalman:
     def _blocks(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         if abs(dt - self._dt_cache[0]) > 1e-12:  # IMU intervals differ by float rounding only
             F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])  # eq. 9
-            self._dt_cache = (dt, F, self._q * _white_jerk_q(dt))
+            self._dt_cache = (dt, F, self._q * white_jerk_q(dt))
         return self._dt_cache[1], self._dt_cache[2]
 
     def _propagate(self, t: float) -> None:
@@ -400,8 +381,8 @@ class FusionKalman:
         np.matmul(F, self._P, out=self._tmp)
         np.matmul(self._tmp, F.T, out=self._P)
         self._P += Q  # eq. 10: P = F P F' + Q
-        x[3, 0] = wrap_pi(x[3, 0])
-        x[5, 0] = wrap_pi(x[5, 0])
+        x[3, 0] = wrap_angle(x[3, 0], include_pi=True)
+        x[5, 0] = wrap_angle(x[5, 0], include_pi=True)
         self._t = t
 
     def _extrapolate(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -410,8 +391,8 @@ class FusionKalman:
             return self._x.copy(), np.diagonal(self._P, axis1=1, axis2=2).copy()
         F, Q = self._blocks(dt)
         x = self._x @ F.T
-        x[3, 0] = wrap_pi(x[3, 0])
-        x[5, 0] = wrap_pi(x[5, 0])
+        x[3, 0] = wrap_angle(x[3, 0], include_pi=True)
+        x[5, 0] = wrap_angle(x[5, 0], include_pi=True)
         P = F @ self._P @ F.T + Q
         return x, np.diagonal(P, axis1=1, axis2=2).copy()
 
@@ -478,8 +459,8 @@ class FusionKalman:
         self._P[axes, :, comps] = 0.0
         self._P[axes, comps, comps] = r[lo:hi]
         self._x[axes, comps] = z[lo:hi]
-        self._x[3, 0] = wrap_pi(self._x[3, 0])
-        self._x[5, 0] = wrap_pi(self._x[5, 0])
+        self._x[3, 0] = wrap_angle(self._x[3, 0], include_pi=True)
+        self._x[5, 0] = wrap_angle(self._x[5, 0], include_pi=True)
 
     def _observe(self, layout: _Layout, z: np.ndarray, r: np.ndarray) -> tuple[bool, ...]:
         """Vectorised scalar updates of the selected (quantity, component)s (eq. 11), gated per group.
@@ -490,7 +471,8 @@ class FusionKalman:
         xf, Pf = self._xf, self._Pf
         innov = z - xf[layout.ix]
         if layout.wrap is not None:
-            innov[layout.wrap] = _wrap_pi_array(innov[layout.wrap])  # yaw wrap-around: innovation in (-pi, pi]
+            # yaw wrap-around: innovation in (-pi, pi]
+            innov[layout.wrap] = wrap_angle(innov[layout.wrap], include_pi=True)
         Pc = Pf[layout.ipc]  # (k, 3): column c of each quantity's P
         S = Pf[layout.isel] + r  # H P H' + R, diagonal
         nis = (innov * innov / S).tolist()
@@ -514,8 +496,8 @@ class FusionKalman:
         xf[layout.irow] += (Pc * (innov * Sinv)[:, None]).reshape(-1)  # x += K (z - H x), K = P H' / S
         Pf[layout.iblock] -= (Pc[:, :, None] * Pc[:, None, :] * Sinv[:, None, None]).reshape(-1)  # P -= K S K'
         x = self._x
-        x[3, 0] = wrap_pi(x[3, 0])
-        x[5, 0] = wrap_pi(x[5, 0])
+        x[3, 0] = wrap_angle(x[3, 0], include_pi=True)
+        x[5, 0] = wrap_angle(x[5, 0], include_pi=True)
         return tuple(applied)
 
     def _gated(self, kind: str, t: float) -> bool:

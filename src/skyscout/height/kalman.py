@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from skyscout.height.config import HeightKalmanConfig
+from skyscout.process_noise import white_jerk_q
 
 _H_HEIGHT = np.array([1.0, 0.0, 0.0])
 _H_SPEED = np.array([0.0, 1.0, 0.0])
@@ -72,14 +73,7 @@ class HeightKalman:
         c = self.config
         if c.process == "imu":
             F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])  # eq. 1
-            q = c.jerk_psd_m2_s5  # continuous white jerk, integrated over dt
-            Q = q * np.array(
-                [
-                    [dt**5 / 20, dt**4 / 8, dt**3 / 6],
-                    [dt**4 / 8, dt**3 / 3, dt**2 / 2],
-                    [dt**3 / 6, dt**2 / 2, dt],
-                ]
-            )
+            Q = c.jerk_psd_m2_s5 * white_jerk_q(dt)  # continuous white jerk, integrated over dt
         else:
             F = np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])  # eq. 1 with z-ddot = 0
             q = c.cv_accel_psd_m2_s3

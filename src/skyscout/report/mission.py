@@ -44,6 +44,7 @@ from matplotlib.colors import ListedColormap
 from matplotlib.patches import Patch
 
 from skyscout.errors import InputError
+from skyscout.report import lookup
 from skyscout.runs import atomic_write
 from skyscout.slam.mapping import CellState, OccupancyGrid2D, load_map_server
 
@@ -473,14 +474,6 @@ def _num(v: Any, fmt: str = "{:.1f}") -> str:
     return fmt.format(f) if math.isfinite(f) else "n/a"
 
 
-def _get(d: Any, *keys: str) -> Any:
-    for k in keys:
-        if not isinstance(d, dict):
-            return None
-        d = d.get(k)
-    return d
-
-
 def _scene_key(scene: Any) -> str | None:
     s = str(scene or "").lower().replace("-", "").replace("_", "").replace(" ", "")
     if s.startswith("room"):
@@ -526,13 +519,13 @@ def metrics_rows(metrics: dict[str, Any]) -> list[tuple[str, str, str, str, str]
 
     for axis in ("x", "y", "z"):
         tgt = TARGETS["rmse_cm"][axis]
-        v = _get(metrics, "rmse_cm", axis)
-        rows.append((f"pose RMSE {axis} [cm]", _num(v, "{:.2f}"), _num(_get(diss, "rmse_cm", axis), "{:.1f}"),
+        v = lookup(metrics, "rmse_cm", axis)
+        rows.append((f"pose RMSE {axis} [cm]", _num(v, "{:.2f}"), _num(lookup(diss, "rmse_cm", axis), "{:.1f}"),
                      f"&le; {tgt:g}", _meets(v, tgt)))
     for axis in ("roll", "pitch", "yaw"):
         tgt_deg = TARGETS["rmse_deg"].get(axis)
-        v = _get(metrics, "rmse_deg", axis)
-        rows.append((f"pose RMSE {axis} [deg]", _num(v, "{:.2f}"), _num(_get(diss, "rmse_deg", axis), "{:.2f}"),
+        v = lookup(metrics, "rmse_deg", axis)
+        rows.append((f"pose RMSE {axis} [deg]", _num(v, "{:.2f}"), _num(lookup(diss, "rmse_deg", axis), "{:.2f}"),
                      f"&le; {tgt_deg:g}" if tgt_deg else "n/a", _meets(v, tgt_deg)))
     rows.append(("height error [cm]", _num(metrics.get("height_error_cm"), "{:.2f}"), "n/a", "n/a", "—"))
 

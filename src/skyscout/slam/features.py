@@ -34,9 +34,6 @@ class Features:
     def empty() -> Features:
         return Features(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 32), np.uint8))
 
-    def subset(self, index: np.ndarray) -> Features:
-        return Features(self.uv[index], self.xyz_c[index], self.desc[index])
-
 
 class FeatureExtractor:
     """``extract(frame)`` -> ``Features``: masked GFTT + ORB (RTAB-Map Vis/FeatureType GFTT/ORB)."""

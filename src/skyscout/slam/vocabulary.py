@@ -104,9 +104,6 @@ class Vocabulary:
     def n_indexed(self) -> int:
         return len(self._bags)
 
-    def indexed(self) -> list[int]:
-        return list(self._bags)
-
     def bag(self, node_id: int) -> Bag:
         return self._bags[node_id]
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from skyscout.config import Settings
 from skyscout.errors import InputError
+from skyscout.geometry import T_body_camera
 from skyscout.messages import GroundTruth, RgbdFrame
 
 log = logging.getLogger(__name__)
@@ -62,10 +63,8 @@ class BagFrames:
     """A ROS 1/2 bag with the topics ``skyscout sim fly --record`` writes (ground truth from /groundtruth)."""
 
     def __init__(self, path: Path, settings: Settings, max_frames: int | None = None) -> None:
-        from skyscout.sources.sim import T_body_camera
-
         self.path = path
-        self._T_bc = T_body_camera(settings.sim.camera)
+        self._T_bc = T_body_camera(settings.sim.camera.mount_offset_m)
         self._times: list[float] = []
         self._poses: list[np.ndarray] = []
         self._stats: dict[str, Any] = {}

@@ -12,16 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skyscout.config import CameraConfig, Settings
+from skyscout.config import Settings
 from skyscout.flight import FlightResult, fly_waypoints
-from skyscout.geometry import R_BODY_OPTICAL, make_T
+from skyscout.geometry import T_body_camera
 from skyscout.messages import GroundTruth, Message, RgbdFrame
 from skyscout.sim.scene import Scene
-
-
-def T_body_camera(camera: CameraConfig) -> np.ndarray:
-    """(4, 4) pose of the camera optical frame in the body (FLU) frame: mount offset, forward-looking."""
-    return make_T(R_BODY_OPTICAL, np.asarray(camera.mount_offset_m, dtype=np.float64))
 
 
 @dataclass(frozen=True)
@@ -45,7 +40,7 @@ def fly_camera(
 
     Frames are consumed online (a 60 s flight at 640x480 is ~4 GB of frames, too much to keep).
     """
-    T_bc = T_body_camera(settings.sim.camera)
+    T_bc = T_body_camera(settings.sim.camera.mount_offset_m)
 
     def on_messages(msgs: list[Message]) -> None:
         gt = msgs[-1]

@@ -82,10 +82,6 @@ class EstimateLog:
     poses: list[PoseEstimate | None] = field(default_factory=list)
     lost: list[bool] = field(default_factory=list)
 
-    def positions(self) -> np.ndarray:
-        """(N, 3) fused positions, NaN where there was none."""
-        return np.array([[math.nan] * 3 if p is None else p.position_m for p in self.poses]).reshape(-1, 3)
-
 
 def feed_group(stack: Any, group: list[Message], log_: EstimateLog, first_frame_pose: np.ndarray | None) -> None:
     """One sensor step into the NavStack, in message order (the live runner's order, tools/explore.py)."""
