@@ -290,7 +290,9 @@ def test_least_cost_agrees_with_scipy_dijkstra_on_a_grid_of_costs() -> None:
         u = idx[max(0, -dr):h - max(0, dr), max(0, -dc):w - max(0, dc)]
         v = idx[max(0, dr):h - max(0, -dr) or None, max(0, dc):w - max(0, -dc) or None]
         ok = (cost.ravel()[u.ravel()] > 0) & (cost.ravel()[v.ravel()] > 0)
-        rows += list(u.ravel()[ok]); cols += list(v.ravel()[ok]); vals += list(cost.ravel()[v.ravel()[ok]])
+        rows += list(u.ravel()[ok])
+        cols += list(v.ravel()[ok])
+        vals += list(cost.ravel()[v.ravel()[ok]])
     ref = dijkstra(coo_matrix((vals, (rows, cols)), shape=(h * w, h * w)).tocsr(), indices=idx[g])
     ref = np.where(np.isfinite(ref), ref, -1).reshape(h, w)
     np.testing.assert_array_equal(got, ref.astype(np.int64))
@@ -316,7 +318,8 @@ def test_a_route_through_a_door_keeps_the_preferred_clearance_everywhere_but_in_
     start, goal = np.array([1.0, 2.0]), np.array([7.0, 1.0])
 
     def clearance_along(route: np.ndarray) -> tuple[float, float]:
-        pts = np.vstack([a + np.linspace(0, 1, 20)[:, None] * (b - a) for a, b in zip(route[:-1], route[1:])])
+        pts = np.vstack([a + np.linspace(0, 1, 20)[:, None] * (b - a)
+                         for a, b in zip(route[:-1], route[1:], strict=True)])
         rc = grid.index_of(pts)
         c = clearance[rc[:, 0], rc[:, 1]]
         away = np.abs(pts[:, 0] - 4.05) > 0.7  # outside the door and its mouth
