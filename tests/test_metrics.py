@@ -154,3 +154,41 @@ def test_ate_is_invariant_to_the_estimate_world_frame(seed: int) -> None:
     b = ate(G_rand @ T_est, T_ref)[0]
     assert b == pytest.approx(a, abs=1e-9)
     assert a <= ate(T_est, T_ref, align=False)[0] + 1e-12  # alignment never increases the error
+
+
+def test_the_mission_log_gives_back_by_name_what_was_appended_and_nan_for_what_was_not() -> None:
+    from skyscout.errors import InputError
+    from skyscout.metrics.mission_log import MISSION_COLUMNS, MissionLog
+
+    log = MissionLog()
+    log.append(t=0.1, x_true=1.0, z_true=0.5)
+    log.append(t=0.2, x_true=2.0, z_true=0.6, x_est=2.1, yaw_slam=0.3)
+    assert len(log) == 2 and log.array().shape == (2, len(MISSION_COLUMNS))
+    np.testing.assert_array_equal(log.column("x_true"), [1.0, 2.0])
+    np.testing.assert_array_equal(log.column("t", "z_true"), [[0.1, 0.5], [0.2, 0.6]])
+    assert np.isnan(log.column("x_est")[0]) and log.column("x_est")[1] == 2.1
+    assert log.rows(["yaw_slam"]).shape == (2, 1)
+    with pytest.raises(InputError, match="x_ture"):
+        log.append(x_ture=1.0)
+    with pytest.raises(InputError, match="speed"):
+        log.column("speed")
+
+
+def test_pose_rmse_over_the_log_gives_the_known_offsets_and_skips_the_ground_and_missing_poses() -> None:
+    from skyscout.metrics.mission_log import MissionLog, pose_rmse
+
+    log = MissionLog()
+    assert pose_rmse(log) == ({"x": None, "y": None, "z": None}, {"roll": None, "pitch": None, "yaw": None})
+    rng = np.random.default_rng(0)
+    for k in range(50):
+        x, y, yaw = rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-np.pi, np.pi)
+        sign = 1 if k % 2 else -1  # +-: the RMSE is the offset's size
+        log.append(t=0.1 * k, x_true=x, y_true=y, z_true=1.0, yaw_true=yaw, roll_true=0.0, pitch_true=0.0,
+                   x_est=x + sign * 0.03, y_est=y - 0.04, z_est=1.0, roll_est=np.radians(0.5), pitch_est=0.0,
+                   yaw_est=yaw + np.radians(2.0))
+    log.append(t=6.0, x_true=0.0, z_true=0.1, x_est=5.0)  # on the ground: not counted
+    log.append(t=6.1, x_true=0.0, z_true=1.0)  # no fused pose yet: not counted
+    rmse_cm, rmse_deg = pose_rmse(log)
+    assert rmse_cm["x"] == pytest.approx(3.0) and rmse_cm["y"] == pytest.approx(4.0) and rmse_cm["z"] == 0.0
+    assert rmse_deg["roll"] == pytest.approx(0.5) and rmse_deg["pitch"] == 0.0
+    assert rmse_deg["yaw"] == pytest.approx(2.0)  # across the +-pi wrap too

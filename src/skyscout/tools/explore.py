@@ -25,8 +25,9 @@ import numpy as np
 from skyscout.config import Settings
 from skyscout.errors import SceneError
 from skyscout.flight import SimFlight, groundtruth_vision
-from skyscout.geometry import matrix_to_euler, wrap_angle
+from skyscout.geometry import matrix_to_euler
 from skyscout.messages import GroundTruth, Message, PoseEstimate, RgbdFrame
+from skyscout.metrics.mission_log import MissionLog, pose_rmse
 from skyscout.mission import Mission, Phase
 from skyscout.runs import RunFolder
 from skyscout.sim.groundtruth import distance_to_boxes, object_boxes, observable_surface_voxels, occupancy_grid
@@ -124,7 +125,7 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     home = np.array([scene.spawn.x, scene.spawn.y, mc.takeoff_altitude_m])
     mission = Mission(stack, flight.autopilot, mc, home, math.radians(scene.spawn.yaw_deg), on_event=run.event)
     gt_slice = occupancy_grid(scene, mc.takeoff_altitude_m, settings.slam.mapping.resolution_m)
-    traj: list[list[float]] = []
+    log_ = MissionLog()
     height_err: list[float] = []
     progress = _Progress(max_time_s)
     coverage: float | None = None
@@ -149,12 +150,7 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
                 pos, yaw = None, 0.0
             mission.step(flight.t, pos, yaw, state["lost"])
             if k % record_every == 0:
-                est = [math.nan] * 4 if pos is None else [*pos, yaw]
-                traj.append([flight.t, *gt.T_world_body[:3, 3], _yaw(gt.T_world_body), *est,
-                             *matrix_to_euler(gt.T_world_body[:3, :3])[:2],
-                             *(stack.fusion.predict(max(flight.t, stack.fusion.t)).euler_rad[:2]
-                               if estimator == "full" and stack.fusion.initialised else (math.nan, math.nan)),
-                             *_slam_xyz_yaw(stack)])
+                log_.append(**_record(flight.t, gt.T_world_body, pos, yaw, stack, estimator))
                 h = stack.last_height
                 if h is not None and abs(h.t - flight.t) < 0.1 and mission.phase in (Phase.EXPLORE, Phase.RETURN):
                     height_err.append(h.height_m - gt.T_world_body[2, 3])
@@ -165,7 +161,7 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
                     inside = gt_slice.inside
                     coverage = float((aligned[inside] != -1).sum()) / max(int(inside.sum()), 1)
                 if rr is not None and k % (record_every * 10) == 0:
-                    _log_rerun(rr, flight.t, stack, mission, traj, map_too=k % (record_every * 20) == 0)
+                    _log_rerun(rr, flight.t, stack, mission, log_, map_too=k % (record_every * 20) == 0)
                 progress.update(flight.t, mission.phase.value, coverage)
     finally:
         progress.close()
@@ -178,9 +174,9 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     from skyscout.slam.mapping import project_grid
 
     grid = project_grid(final_map) if final_map.tree.size() > 0 else None  # one projection for metrics and files
-    metrics = _metrics(scene, settings, estimator, use_height, flight, mission, stack, final_map, grid, traj,
+    metrics = _metrics(scene, settings, estimator, use_height, flight, mission, stack, final_map, grid, log_,
                        height_err, wall_s, cpu_s)
-    _write_files(run, stack, mission, grid, final_map, traj, gt_slice)
+    _write_files(run, stack, mission, grid, final_map, log_, gt_slice)
     # after the flight: the final map re-assembly (full mode), the evaluation and the files, not in wall_time_s
     metrics["post_flight_s"] = time.perf_counter() - wall0 - wall_s
     stack.close()
@@ -197,19 +193,30 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     return metrics
 
 
-def _slam_xyz_yaw(stack: NavStack) -> list[float]:
-    """The last SLAM body pose given to the fusion (x, y, z, yaw), NaN before the first."""
+def _record(t: float, T_world_body: np.ndarray, pos: np.ndarray | None, yaw: float, stack: NavStack,
+            estimator: str) -> dict[str, float]:
+    """One ``MissionLog`` row: the truth, the pose the mission planned from (``pos``, ``yaw``; None before
+    the fusion starts), the fused roll and pitch (full estimator) and the last SLAM pose given to the fusion."""
+    roll, pitch, _ = matrix_to_euler(T_world_body[:3, :3])
+    row = {"t": t, "x_true": T_world_body[0, 3], "y_true": T_world_body[1, 3], "z_true": T_world_body[2, 3],
+           "yaw_true": _yaw(T_world_body), "roll_true": roll, "pitch_true": pitch}
+    if pos is not None:
+        row.update(x_est=pos[0], y_est=pos[1], z_est=pos[2], yaw_est=yaw)
+    if estimator == "full" and stack.fusion.initialised:
+        r, p, _ = stack.fusion.predict(max(t, stack.fusion.t)).euler_rad
+        row.update(roll_est=r, pitch_est=p)
     v = stack.last_vision
-    if v is None:
-        return [math.nan] * 4
-    return [*v.T_world_body[:3, 3], _yaw(v.T_world_body)]
+    if v is not None:
+        row.update(x_slam=v.T_world_body[0, 3], y_slam=v.T_world_body[1, 3], z_slam=v.T_world_body[2, 3],
+                   yaw_slam=_yaw(v.T_world_body))
+    return row
 
 
-def _log_rerun(rr: Any, t: float, stack: NavStack, mission: Mission, traj: list[list[float]], *,
+def _log_rerun(rr: Any, t: float, stack: NavStack, mission: Mission, log_: MissionLog, *,
                map_too: bool) -> None:
     """Once a second: the paths so far, chosen goals, frontier cells and the VFF force; every 2 s the 3-D map."""
-    a = np.asarray(traj, dtype=np.float64)
-    rr.log_paths(t, a[:, 1:4], a[:, 5:8])
+    est = log_.rows(("x_est", "y_est", "z_est"))
+    rr.log_paths(t, log_.rows(("x_true", "y_true", "z_true")), est)
     goals = np.array([g["goal_xy"] for g in mission.counters.goals], dtype=np.float64).reshape(-1, 2)
     cells = None
     fr, grid = stack.last_frontiers, stack.grid
@@ -219,14 +226,14 @@ def _log_rerun(rr: Any, t: float, stack: NavStack, mission: Mission, traj: list[
         cells = np.column_stack([xs[rc[:, 1]], ys[rc[:, 0]]])
     rr.log_frontiers(t, goals, cells)
     step = stack.last_vff
-    if step is not None and len(a) and np.all(np.isfinite(a[-1, 5:8])):
-        rr.log_force(t, a[-1, 5:8], step.force)
+    if step is not None and len(est) and np.all(np.isfinite(est[-1])):
+        rr.log_force(t, est[-1], step.force)
     if map_too:
         rr.log_map(t, stack.map3d.occupied_centres())
 
 
 def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool, flight: SimFlight,
-             mission: Mission, stack: NavStack, final_map: Any, grid: Any, traj: list[list[float]],
+             mission: Mission, stack: NavStack, final_map: Any, grid: Any, log_: MissionLog,
              height_err: list[float], wall_s: float, cpu_s: float) -> dict[str, Any]:
     from skyscout.metrics.maps import compare_with_ground_truth, completeness
 
@@ -250,18 +257,10 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
                # beside the strict one-voxel figure: two voxels (a map 5-10 cm off by SLAM drift still counts),
                # and the share of the interior's 2-D cells the final grid has observed (free or occupied)
                "completeness_2vox": loose.ratio, "coverage_2d": float(seen.sum()) / max(int(inside.sum()), 1)}
-    T = np.array(traj).reshape(-1, 17)
-    flying = (T[:, 3] > 0.3) & np.isfinite(T[:, 5])
     rmse_cm: dict[str, float | None] = {"x": None, "y": None, "z": None}
     rmse_deg: dict[str, float | None] = {"roll": None, "pitch": None, "yaw": None}
-    if flying.any() and estimator == "full":
-        d = T[flying]
-        err = d[:, 5:8] - d[:, 1:4]
-        rmse_cm = {k: float(100 * np.sqrt(np.mean(err[:, i] ** 2))) for i, k in enumerate("xyz")}
-        ang = np.column_stack([d[:, 11] - d[:, 9], d[:, 12] - d[:, 10], d[:, 8] - d[:, 4]])
-        ang = np.degrees(np.abs(wrap_angle(ang)))
-        rmse_deg = {k: float(np.sqrt(np.nanmean(ang[:, i] ** 2))) if np.isfinite(ang[:, i]).any() else None
-                    for i, k in enumerate(("roll", "pitch", "yaw"))}
+    if estimator == "full":  # Table 4 is the full estimator's; the groundtruth mode plans from the truth
+        rmse_cm, rmse_deg = pose_rmse(log_)
     blocks: dict[str, list[float]] = {}
     for _, name, ms in stack.timings:
         blocks.setdefault(name, []).append(ms)
@@ -319,18 +318,18 @@ def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool,
 
 
 def _write_files(run: RunFolder, stack: NavStack, mission: Mission, grid: Any, final_map: Any,
-                 traj: list[list[float]], gt_slice: Any) -> None:
+                 log_: MissionLog, gt_slice: Any) -> None:
     from skyscout.metrics.maps import ground_truth_grid
     from skyscout.slam.mapping import save_grid_png, save_map_server
 
     p = run.path
     with open(p / "trajectory.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["t", "x_true", "y_true", "z_true", "yaw_true", "x_est", "y_est", "z_est", "yaw_est",
-                    "x_slam", "y_slam", "z_slam", "yaw_slam"])  # est = the fused pose sent to the autopilot
-        for r in traj:
-            w.writerow([f"{r[0]:.3f}"] + [f"{v:.4f}" for v in r[1:5]]
-                       + ["" if not math.isfinite(v) else f"{v:.4f}" for v in (*r[5:9], *r[13:17])])
+        names = ["x_true", "y_true", "z_true", "yaw_true", "x_est", "y_est", "z_est", "yaw_est",
+                 "x_slam", "y_slam", "z_slam", "yaw_slam"]  # est = the fused pose sent to the autopilot
+        w.writerow(["t", *names])
+        for t, *values in log_.rows(["t", *names]):
+            w.writerow([f"{t:.3f}"] + ["" if not math.isfinite(v) else f"{v:.4f}" for v in values])
     with open(p / "goals.jsonl", "w") as fh:
         for g in mission.counters.goals:
             fh.write(json.dumps(g) + "\n")
