@@ -9,7 +9,7 @@ short flight (4 m range, 0.25 degree rays), with 0.2 % of the seen free cells kn
 calls (with the 10th/90th percentiles) for ``method="wfd"`` (Numba) and ``method="vectorised"``
 (scipy.ndimage), first-call JIT time separately; ``--python`` also times the same WFD kernel in pure
 Python once. The machine is shared: the load average is printed beside the table. Measures only; no
-test asserts times. Target (DESIGN.md): <= 5 ms on one core.
+test asserts times. Target (docs/design.md): <= 5 ms on one core.
 """
 
 from __future__ import annotations
@@ -156,7 +156,7 @@ def main() -> None:
     log.info("WFD backend %s, first-call JIT compile %.2f s", fr.wfd_backend(), time.perf_counter() - t0)
     for state in ("early", "late"):
         run_state(state, args.repeats, args.python)
-    log.info("target: <= 5 ms per detection on one core (DESIGN.md; the dissertation says only 'fast')")
+    log.info("target: <= 5 ms per detection on one core (docs/design.md; the dissertation says only 'fast')")
     log.info("load average (1, 5, 15 min): %.2f %.2f %.2f on %d CPUs; pinned: %s", *os.getloadavg(),
              os.cpu_count() or 0, args.pin_core)
 

@@ -9,7 +9,7 @@ the default MapConfig, placed at the ground-truth poses. Rows: one eager ``inser
 ``leaves`` of the result (what the evaluation's grid and completeness read): a walk of the OctoMap tree, or
 the leaves the compiled pass hands over. The ``.bt``
 bytes of every row's maximum-likelihood tree are compared with the first's. The dissertation gives no
-figure for this step; it is the post-flight cost of ``skyscout explore`` (the one-core target of issue 6).
+figure for this step; it is the post-flight cost of ``skyscout explore`` (its one-core target).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Our F2M odometry on real data and in the simulator, beside the dissertation and the targets (issue 4).
+"""Our F2M odometry on real data and in the simulator, beside the dissertation and the targets.
 
 Run: .venv/bin/python benchmarks/odometry.py [--repeats 3] [--one-core] [--kitchen PATH] [--sim-seconds 60]
 

@@ -1,4 +1,4 @@
-"""Peer benchmark of the RGB-D visual odometry (issue 4): ours vs ORB-SLAM3 RGB-D vs OpenCV 5 cv2.Odometry.
+"""Peer benchmark of the RGB-D visual odometry: ours vs ORB-SLAM3 RGB-D vs OpenCV 5 cv2.Odometry.
 
 Same machine, same decoded frames, same metrics (``skyscout.metrics.trajectory.evaluate`` on the tracked
 poses only; tracked ratio = tracked / frames). fps = frames / seconds spent inside the method's own

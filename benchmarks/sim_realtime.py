@@ -1,7 +1,7 @@
 """Simulator real-time factor: physics + RGB-D 640x480@30 Hz + rangefinder + IMU, controller in the loop.
 
 Run: .venv/bin/python benchmarks/sim_realtime.py [--seconds 10] [--repeats 3]
-Same library function as `skyscout sim bench --json`. Target (issue 2): >= 3x real time on one core.
+Same library function as `skyscout sim bench --json`. Target: >= 3x real time on one core.
 """
 
 from __future__ import annotations

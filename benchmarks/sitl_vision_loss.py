@@ -1,4 +1,4 @@
-"""Vision loss in hover on real ArduCopter SITL, through skyscout's own MAVLink path (issue 19, part 1).
+"""Vision loss in hover on real ArduCopter SITL, through skyscout's own MAVLink path.
 
 You bring the SITL binary (built by hand from ArduPilot's sources; skyscout ships none) and ArduPilot's
 ``Tools/autotest/default_params/copter.parm``. The script, for each height source asked for:

@@ -1,4 +1,4 @@
-"""Long-flight behaviour of the SLAM back end (issue 5, §4.1.2-4.1.3): flat cost, bounded working memory,
+"""Long-flight behaviour of the SLAM back end (§4.1.2-4.1.3): flat cost, bounded working memory,
 loop-closure precision and recall against the simulator's exact ground truth.
 
 Run: .venv/bin/python benchmarks/slam_memory.py [--minutes 30] [--scene room] [--set key=value ...]

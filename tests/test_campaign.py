@@ -1,4 +1,4 @@
-"""Experiment campaigns (issue 8): spec parsing, the local pool and Dask runners, failures, resume, report."""
+"""Experiment campaigns: spec parsing, the local pool and Dask runners, failures, resume, report."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """SE(3), quaternions and Euler angles, vectorised over leading dimensions.
 
-Conventions (DESIGN.md): ``T_a_b`` maps points from frame b to frame a; quaternions name their order
+Conventions (docs/design.md): ``T_a_b`` maps points from frame b to frame a; quaternions name their order
 (``quat_wxyz``); Euler angles are roll-pitch-yaw about fixed x-y-z (R = Rz(yaw) Ry(pitch) Rx(roll)).
 """
 

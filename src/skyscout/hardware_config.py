@@ -1,4 +1,4 @@
-"""Configuration of the hardware path (issue 7): MAVLink link, live sensors, replay topics.
+"""Configuration of the hardware path: MAVLink link, live sensors, replay topics.
 
 Kept free of heavy imports (config.py imports it): pymavlink, pyserial and rosbags are imported by the
 modules that use these blocks, never here.

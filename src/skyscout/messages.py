@@ -1,6 +1,6 @@
 """Immutable, timestamped messages that flow between sources, blocks and autopilots.
 
-Frames follow DESIGN.md: world ENU, body FLU, camera optical (x right, y down, z forward).
+Frames follow docs/design.md: world ENU, body FLU, camera optical (x right, y down, z forward).
 Time is float seconds on the run's one clock (simulation time in the simulator).
 """
 

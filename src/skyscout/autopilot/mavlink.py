@@ -6,7 +6,7 @@ watches the vehicle's HEARTBEAT (a silent link is closed and re-opened: a reboot
 notices when no pose has been sent for ``vision_loss_s`` while armed. Commands block the caller until they
 are acknowledged, each wait bounded by a timeout whose ``AutopilotError`` says what to do.
 
-Frames: the Protocol speaks ENU/FLU (DESIGN.md); NED/FRD exist only here and in ``mavlink_frames``. The pose
+Frames: the Protocol speaks ENU/FLU (docs/design.md); NED/FRD exist only here and in ``mavlink_frames``. The pose
 sent is that of the camera mount (``sensor_offset_m`` in FLU) with the body's attitude; ArduPilot removes
 the lever arm itself (VISO_POS_X/Y/Z, see ``skyscout autopilot-setup``).
 

@@ -1,4 +1,4 @@
-"""ENU/FLU <-> NED/FRD: the only place in skyscout where NED and FRD exist (DESIGN.md, §4.3).
+"""ENU/FLU <-> NED/FRD: the only place in skyscout where NED and FRD exist (docs/design.md, §4.3).
 
 skyscout's world is ENU and its body FLU (REP-103); MAVLink's local frames are NED and its body frame FRD.
 The conversion is the one MAVROS applies for the dissertation's pose injection (§4.3, §5.3):

@@ -1,4 +1,4 @@
-"""Experiment campaigns (issue 8): the dissertation's experiment matrix, or a user's sweep, run in parallel
+"""Experiment campaigns: the dissertation's experiment matrix, or a user's sweep, run in parallel
 on a local process pool or a Dask cluster, resumable, with an aggregated report. See docs/campaign.md."""
 
 from skyscout.campaign.runner import expand, run_campaign

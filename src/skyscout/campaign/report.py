@@ -195,7 +195,7 @@ def tables(agg: dict[str, Any]) -> list[tuple[str, list[str], list[list[str]], s
     rows = []
     for b in agg["block_ms"]:
         anchors = dict(BLOCK_ANCHORS)
-        if b.get("test") is not None:  # the height block: DESIGN.md's <= 2 ms per rangefinder sample
+        if b.get("test") is not None:  # the height block: the <= 2 ms per rangefinder sample of docs/design.md
             ground_ms = 1000 * DISSERTATION_TABLE2[b["test"]]["time_ground_s"]
             anchors.update({"ground plane": ("", f"{ground_ms:.0f} ms per update", None),
                             "height sample (whole)": ("", NA, 2.0)})

@@ -55,7 +55,7 @@ __all__ = ["MissionData", "load_mission", "metrics_rows", "write_mission_report"
 REPORT_NAME = "report.html"
 NOT_AVAILABLE = "not available"
 
-# §5.1 of the dissertation (published values) and skyscout's targets (docs: /work/shared/DESIGN.md).
+# §5.1 of the dissertation (published values) and skyscout's targets (docs/design.md).
 DISSERTATION: dict[str, dict[str, Any]] = {
     "room": {"exploration_time_s": 164.8, "complete_runs": "20/30 runs",
              "rmse_cm": {"x": 16.8, "y": 9.1, "z": 4.6}, "rmse_deg": {"yaw": 2.77}},

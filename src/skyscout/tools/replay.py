@@ -4,7 +4,7 @@ Messages are fed in the bag's order, grouped by equal stamp: one group is what o
 runner saw (``sim fly --record`` writes each physics step's IMU, range and camera messages with one stamp and
 that step's ground truth), so a bag recorded from the simulator replays to the live run's estimate. The first
 frame starts the SLAM at the ground-truth pose when the bag has one (the known take-off pose, as the live
-runner does), else at the world origin (the world is the take-off pose: DESIGN.md).
+runner does), else at the world origin (the world is the take-off pose: docs/design.md).
 
 Output, like a flight's run folder: ``config.yaml``, ``events.jsonl``, ``groundtruth.tum`` (if the bag has
 ground truth), ``estimate.tum`` (the fused pose, world ENU / body FLU, at every frame), ``trajectory.csv``
