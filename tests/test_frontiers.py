@@ -229,3 +229,14 @@ def test_detector_block_keeps_last_result() -> None:
     res = det.update(grid_from(ROOM), centre((3, 3)))
     assert det.last is res and len(res.frontiers) == 2
     assert fr.wfd_backend() in ("numba", "python")
+
+
+def test_the_detector_block_says_no_free_cell_as_a_value_and_keeps_its_last_result() -> None:
+    det = fr.FrontierDetector(CFG)
+    g = grid_from(ROOM)
+    res = det.update(g, centre((3, 3)))
+    outside = det.update(g, (-5.0, -5.0))
+    assert isinstance(outside, fr.NoFreeCell) and "outside the grid" in outside.reason
+    assert det.last is res  # a look from nowhere does not forget the last detection
+    with pytest.raises(InputError):  # malformed input is still an error, not an expected outcome
+        det.update(g, (np.nan, 1.0))

@@ -12,7 +12,7 @@ from skyscout.messages import CameraIntrinsics
 from skyscout.slam.backend_config import LoopClosureConfig, MemoryConfig
 from skyscout.slam.config import OdometryConfig
 from skyscout.slam.features import Features
-from skyscout.slam.loop_closure import LoopClosureDetector, verify
+from skyscout.slam.loop_closure import LoopClosureDetector, Rejection, verify
 from skyscout.slam.memory import Memory
 from skyscout.slam.pnp import rotation_deg
 
@@ -110,7 +110,7 @@ def test_same_image_different_depth_is_rejected(scene: tuple[Features, Features]
     flat = np.column_stack([(fb.uv[:, 0] - K.cx) / K.fx * z, (fb.uv[:, 1] - K.cy) / K.fy * z, z])
     cfg = OdometryConfig(refine_depth_weight=0.0)  # pixels only, so PnP itself cannot see the difference
     v = verify(Features(fb.uv, flat, fb.desc), fa, K, LoopClosureConfig(), cfg)
-    assert not v.ok and "consistent inliers" in v.reason
+    assert not v.ok and v.rejection is Rejection.TOO_FEW_INLIERS and "consistent inliers" in v.reason
     ok = verify(fb, fa, K, LoopClosureConfig(), cfg)
     assert ok.ok and np.linalg.norm(ok.T_candidate_query[:3, 3] - T_AB[:3, 3]) < 1e-3
 
@@ -122,7 +122,7 @@ def test_pose_jump_against_odometry_prior_is_rejected(scene: tuple[Features, Fea
     far[:3, 3] += [3.0, 0.0, 0.0]
     mem, lc, qid = _memory_with(fa, fb, far)
     res = lc.detect(qid, K)
-    assert not res.accepted and "pose jump" in res.verifications[1].reason
+    assert not res.accepted and res.verifications[1].rejection is Rejection.POSE_JUMP
     lc_off = LoopClosureDetector(mem, LoopClosureConfig(check_prior=False, **IMMEDIATE), OdometryConfig())
     assert lc_off.detect(qid, K).accepted
 
@@ -149,7 +149,7 @@ def test_jump_bound_counts_drift_since_the_last_loop_not_since_take_off(scene: t
     q2 = mem.add(13.0, off, fb)
     assert q2.path_m - mem.node(1).path_m > 40.0
     res = lc.detect(q2.id, K)
-    assert not res.accepted and "pose jump" in res.verifications[1].reason
+    assert not res.accepted and res.verifications[1].rejection is Rejection.POSE_JUMP
     fresh = LoopClosureDetector(mem, LoopClosureConfig(**IMMEDIATE), OdometryConfig())  # no loop yet: whole path counts
     assert fresh.detect(q2.id, K).accepted
 
@@ -194,7 +194,7 @@ def test_a_loop_the_next_node_contradicts_is_not_accepted(scene: tuple[Features,
     turned = T_WB @ make_T(euler_to_matrix(0.0, math.radians(1.5), 0.0), np.zeros(3))
     mem, lc, (r1, r2) = _revisits(fa, fb, [T_WB, turned])
     assert r1.pending_id == 1 and not r2.accepted and not mem.links("loop")
-    assert "disagrees with the pending loop" in r2.verifications[1].reason
+    assert r2.verifications[1].rejection is Rejection.UNCONFIRMED and "pending loop" in r2.verifications[1].reason
     assert r2.pending_id == 1 and lc.pending is not None and lc.pending.link.to_id == r2.query_id
     assert lc.unconfirmed == 1
 

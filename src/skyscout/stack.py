@@ -22,8 +22,7 @@ from typing import Literal
 import numpy as np
 
 from skyscout.config import Settings
-from skyscout.errors import InputError
-from skyscout.explore.frontiers import FrontierDetector, FrontierResult
+from skyscout.explore.frontiers import FrontierDetector, FrontierResult, NoFreeCell
 from skyscout.fusion.kalman import FusionKalman
 from skyscout.geometry import T_body_camera, invert_T
 from skyscout.height.estimator import HeightEstimate, HeightEstimator
@@ -267,12 +266,12 @@ class NavStack:
         if self.grid is None:
             return None
         with self._timed("frontiers"):
-            try:
-                self.last_frontiers = self.frontiers.update(self.grid, position_m[:2])  # §4.4 WFD
-                return self.last_frontiers
-            except InputError as exc:  # no known free cell under the vehicle yet: look again later
-                log.debug("no frontier detection: %s", exc)
-                return None
+            out = self.frontiers.update(self.grid, position_m[:2])  # §4.4 WFD
+        if isinstance(out, NoFreeCell):  # no known free cell under the vehicle yet: look again later
+            log.debug("no frontier detection: %s", out.reason)
+            return None
+        self.last_frontiers = out
+        return out
 
     def is_reachable(self, goal_xy_m: np.ndarray, z_m: float) -> bool:
         with self._timed("reachability"):

@@ -61,6 +61,7 @@ __all__ = [
     "Frontier",
     "FrontierDetector",
     "FrontierResult",
+    "NoFreeCell",
     "detect_frontiers",
     "frontier_mask",
     "warmup",
@@ -341,12 +342,23 @@ def _check_position(position_xy_m: Any, name: str = "position_xy_m") -> np.ndarr
     return p[:2].copy()
 
 
-def _start_cell(grid: OccupancyGrid2D, data: np.ndarray, xy: np.ndarray, radius_m: float) -> tuple[int, int]:
-    """The robot's cell if FREE, else the FREE cell nearest ``xy`` within ``radius_m``, else InputError."""
+@dataclass(frozen=True)
+class NoFreeCell:
+    """No detection from here: the robot lies outside the grid, or on a cell that is not FREE with no FREE
+    cell within ``start_search_radius_m`` (expected early in a flight, before the map has seen the floor
+    around the vehicle). ``robot_cell`` (row, col) may lie outside the grid."""
+
+    robot_cell: tuple[int, int]
+    reason: str
+
+
+def _start_cell(grid: OccupancyGrid2D, data: np.ndarray, xy: np.ndarray, radius_m: float
+                ) -> tuple[int, int] | NoFreeCell:
+    """The robot's cell if FREE, else the FREE cell nearest ``xy`` within ``radius_m``, else ``NoFreeCell``."""
     h, w = data.shape
     r, c = (int(v) for v in grid.index_of(xy)[0])
     if not (0 <= r < h and 0 <= c < w):
-        raise InputError(f"robot position ({xy[0]:.3f}, {xy[1]:.3f}) m lies outside the grid")
+        return NoFreeCell((r, c), f"robot position ({xy[0]:.3f}, {xy[1]:.3f}) m lies outside the grid")
     if data[r, c] == _FREE:
         return r, c
     state = CellState(int(data[r, c])).name
@@ -363,8 +375,8 @@ def _start_cell(grid: OccupancyGrid2D, data: np.ndarray, xy: np.ndarray, radius_
                 log.debug("robot cell %s is %s: wavefront starts at the nearest free cell %s",
                           (r, c), state, (int(rows[best]), int(cols[best])))
                 return int(rows[best]), int(cols[best])
-    raise InputError(f"robot position ({xy[0]:.3f}, {xy[1]:.3f}) m is on an {state} cell {(r, c)} and no "
-                     f"FREE cell lies within start_search_radius_m = {radius_m} m")
+    return NoFreeCell((r, c), f"robot position ({xy[0]:.3f}, {xy[1]:.3f}) m is on an {state} cell {(r, c)} and "
+                              f"no FREE cell lies within start_search_radius_m = {radius_m} m")
 
 
 def _records(idx: np.ndarray, group: np.ndarray, grid: OccupancyGrid2D, xy: np.ndarray,
@@ -427,14 +439,25 @@ def detect_frontiers(
     grid or position, a robot outside the grid, or a robot cell that is not FREE with no FREE cell
     within ``config.start_search_radius_m``.
     """
-    cfg = config or ExploreConfig()
+    out = _detect(grid, position_xy_m, config or ExploreConfig(), method)
+    if isinstance(out, NoFreeCell):
+        raise InputError(out.reason)
+    return out
+
+
+def _detect(grid: OccupancyGrid2D, position_xy_m: Any, cfg: ExploreConfig, method: str | None
+            ) -> FrontierResult | NoFreeCell:
+    """``detect_frontiers`` with its expected failure as a value; malformed input still raises."""
     method = method or cfg.method
     if method not in ("wfd", "vectorised"):
         raise InputError(f"method must be 'wfd' or 'vectorised', got {method!r}")
     data = _check_grid(grid)
     xy = _check_position(position_xy_m)
     robot_cell = tuple(int(v) for v in grid.index_of(xy)[0])
-    r0, c0 = _start_cell(grid, data, xy, cfg.start_search_radius_m)
+    start = _start_cell(grid, data, xy, cfg.start_search_radius_m)
+    if isinstance(start, NoFreeCell):
+        return start
+    r0, c0 = start
     marks = map_deq = fr_deq = None
     if method == "wfd":
         cells, group, reachable, marks, map_deq, fr_deq = _run_wfd(_wfd_kernel(), data, r0, c0, cfg.connectivity)
@@ -457,12 +480,15 @@ def detect_frontiers(
 
 
 class FrontierDetector:
-    """The §4.4 detection block: ``update(grid, position_xy_m)`` -> ``FrontierResult`` (also kept as ``last``)."""
+    """The §4.4 detection block: ``update(grid, position_xy_m)`` -> ``FrontierResult`` (also kept as ``last``),
+    or ``NoFreeCell`` when there is no FREE cell to start from yet (``last`` is then kept)."""
 
     def __init__(self, config: ExploreConfig | None = None) -> None:
         self.config = config or ExploreConfig()
         self.last: FrontierResult | None = None
 
-    def update(self, grid: OccupancyGrid2D, position_xy_m: Any) -> FrontierResult:
-        self.last = detect_frontiers(grid, position_xy_m, self.config)
-        return self.last
+    def update(self, grid: OccupancyGrid2D, position_xy_m: Any) -> FrontierResult | NoFreeCell:
+        out = _detect(grid, position_xy_m, self.config, None)
+        if isinstance(out, FrontierResult):
+            self.last = out
+        return out

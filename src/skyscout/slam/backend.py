@@ -33,12 +33,6 @@ from skyscout.slam.pose_graph import PoseGraph, PoseGraphResult
 
 log = logging.getLogger(__name__)
 
-# verification reasons (loop_closure.verify / check_prior) -> the counter they go to
-_REJECTION_KINDS = {"pose jump": "pose jump (map prior)", "consistent inliers": "too few consistent inliers",
-                    "PnP failed": "PnP failed", "matches <": "too few matches",
-                    "disagrees with the pending": "unconfirmed (disagrees with the pending loop)"}
-
-
 @dataclass(frozen=True)
 class SlamStep:
     """One frame's outcome: ``pose`` T_map_camera (None when the odometry lost the frame), the node added
@@ -171,7 +165,7 @@ class SlamBackend:
             s.hypotheses_verified += 1
             if not v.ok:
                 s.loops_rejected += 1
-                key = _REJECTION_KINDS.get(next((k for k in _REJECTION_KINDS if k in v.reason), ""), "other")
+                key = v.rejection.value if v.rejection is not None else "other"
                 s.rejections[key] = s.rejections.get(key, 0) + 1
         s.loops_accepted += len(loop.links)
         s.loops_pending += int(loop.pending_id is not None)

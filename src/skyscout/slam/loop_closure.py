@@ -33,6 +33,7 @@ For a new node (already added to the ``Memory``, so it is in STM):
 
 from __future__ import annotations
 
+import enum
 import logging
 import time
 from dataclasses import dataclass, field
@@ -51,19 +52,35 @@ from skyscout.slam.pnp import estimate_pose, rotation_deg
 log = logging.getLogger(__name__)
 
 
+class Rejection(str, enum.Enum):
+    """Why a loop hypothesis was rejected; the values are the keys of ``SlamStats.rejections``."""
+
+    TOO_FEW_MATCHES = "too few matches"
+    PNP_FAILED = "PnP failed"
+    TOO_FEW_INLIERS = "too few consistent inliers"
+    POSE_JUMP = "pose jump (map prior)"  # rule V2
+    UNCONFIRMED = "unconfirmed (disagrees with the pending loop)"  # rule V3
+
+
 @dataclass(frozen=True)
 class Verification:
     """Geometric verification of a query against a candidate: ``T_candidate_query`` (4, 4) or None,
-    ``matches`` descriptor matches, ``inliers`` PnP + 3-D consistent inliers, ``reason`` '' when accepted."""
+    ``matches`` descriptor matches, ``inliers`` PnP + 3-D consistent inliers; ``rejection`` None when
+    accepted, with ``reason`` its details for the log."""
 
     T_candidate_query: np.ndarray | None
     matches: int
     inliers: int
     reason: str = ""
+    rejection: Rejection | None = None
 
     @property
     def ok(self) -> bool:
-        return self.T_candidate_query is not None and not self.reason
+        return self.T_candidate_query is not None and self.rejection is None
+
+    def rejected(self, rejection: Rejection, reason: str) -> Verification:
+        """This verification, rejected for ``rejection`` (the pose dropped)."""
+        return Verification(None, self.matches, self.inliers, reason, rejection)
 
 
 @dataclass(frozen=True)
@@ -172,10 +189,11 @@ def verify(query: Features, candidate: Features, K: CameraIntrinsics, config: Lo
     qi, ti = match_descriptors(query.desc, candidate.desc, c.match_max_hamming, c.match_ratio)
     n = int(qi.size)
     if n < min(c.min_inliers, c.guided_min_inliers):
-        return Verification(None, n, 0, f"{n} matches < {min(c.min_inliers, c.guided_min_inliers)}")
+        return Verification(None, n, 0, f"{n} matches < {min(c.min_inliers, c.guided_min_inliers)}",
+                            Rejection.TOO_FEW_MATCHES)
     est = estimate_pose(candidate.xyz_c[ti], query.uv[qi], query.xyz_c[qi, 2], K, odometry_config, None)
     if est.T_world_camera is None:
-        return Verification(None, n, 0, "PnP failed")
+        return Verification(None, n, 0, "PnP failed", Rejection.PNP_FAILED)
     T, inl = est.T_world_camera, est.inliers
     good = int(np.count_nonzero(_consistent(query, candidate, qi[inl], ti[inl], T, c)))
     if c.guided_window_px > 0 and good >= c.guided_min_inliers:
@@ -188,7 +206,8 @@ def verify(query: Features, candidate: Features, K: CameraIntrinsics, config: Lo
                 if good2 > good:
                     T, inl, good, n = est2.T_world_camera, est2.inliers, good2, int(gq.size)
     if good < c.min_inliers or good < c.min_inlier_ratio * n:
-        return Verification(None, n, good, f"{good} consistent inliers of {n} matches (PnP {inl.size})")
+        return Verification(None, n, good, f"{good} consistent inliers of {n} matches (PnP {inl.size})",
+                            Rejection.TOO_FEW_INLIERS)
     return Verification(T, n, good)
 
 
@@ -278,7 +297,7 @@ class LoopClosureDetector:
                 assert v.T_candidate_query is not None  # ok says so
                 reason = self.check_prior(node_id, cand_id, v.T_candidate_query)
                 if reason:
-                    v = Verification(None, v.matches, v.inliers, reason)
+                    v = v.rejected(Rejection.POSE_JUMP, reason)
             link = None if not v.ok or v.T_candidate_query is None else Link(  # ok implies a pose
                 "loop", cand_id, node_id, v.T_candidate_query, self.information)
             if link is not None and confirm:  # rule V3
@@ -291,7 +310,7 @@ class LoopClosureDetector:
                 reason = self.disagreement(pending, node_id, T_wq)
                 if reason:
                     waiting = waiting or PendingLoop(link, T_wq)
-                    v, link = Verification(None, v.matches, v.inliers, reason), None
+                    v, link = v.rejected(Rejection.UNCONFIRMED, reason), None
             verifications[cand_id] = v
             if link is None:
                 log.debug("loop %d->%d (score %.3f) rejected: %s", cand_id, node_id, score, v.reason)
