@@ -48,10 +48,10 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from skyscout.autopilot.config import MavlinkConfig  # noqa: E402
 from skyscout.autopilot.mavlink import MavlinkAutopilot  # noqa: E402
 from skyscout.autopilot.mavlink_frames import T_enu_flu_of  # noqa: E402
 from skyscout.geometry import make_T, quat_wxyz_to_matrix  # noqa: E402
-from skyscout.hardware_config import MavlinkConfig  # noqa: E402
 from skyscout.messages import PoseEstimate  # noqa: E402
 
 log = logging.getLogger("sitl_vision_loss")

@@ -9,8 +9,7 @@ import pytest
 
 from skyscout.geometry import euler_to_matrix, invert_T, make_T
 from skyscout.messages import CameraIntrinsics
-from skyscout.slam.backend_config import LoopClosureConfig, MemoryConfig
-from skyscout.slam.config import OdometryConfig
+from skyscout.slam.config import LoopClosureConfig, MemoryConfig, OdometryConfig
 from skyscout.slam.features import Features
 from skyscout.slam.loop_closure import LoopClosureDetector, Rejection, verify
 from skyscout.slam.memory import Memory

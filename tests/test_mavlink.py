@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from skyscout.autopilot.base import Autopilot, FlightMode
+from skyscout.autopilot.config import MavlinkConfig
 from skyscout.autopilot.mavlink import (
     MavlinkAutopilot,
     check_connection_string,
@@ -36,7 +37,6 @@ from skyscout.autopilot.mavlink_frames import (
 from skyscout.autopilot.params import ardupilot_parameters, parameter_table
 from skyscout.errors import AutopilotError, ConfigError
 from skyscout.geometry import euler_to_matrix, make_T
-from skyscout.hardware_config import MavlinkConfig
 from skyscout.messages import PoseEstimate, RangeStatus
 
 from ardupilot_fake import GUIDED, FakeArduPilot, m

@@ -10,7 +10,7 @@ import pytest
 
 from skyscout.errors import InputError
 from skyscout.geometry import make_T
-from skyscout.slam.backend_config import MemoryConfig
+from skyscout.slam.config import MemoryConfig
 from skyscout.slam.features import Features
 from skyscout.slam.memory import Link, Memory, Node
 

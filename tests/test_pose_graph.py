@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from skyscout.geometry import euler_to_matrix, invert_T, make_T
-from skyscout.slam.backend_config import MemoryConfig, PoseGraphConfig
+from skyscout.slam.config import MemoryConfig, PoseGraphConfig
 from skyscout.slam.features import Features
 from skyscout.slam.memory import Link, Memory, information_matrix
 from skyscout.slam.pose_graph import PoseGraph

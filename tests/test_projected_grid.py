@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from skyscout.config import CameraConfig
 from skyscout.messages import CameraIntrinsics
+from skyscout.sim.config import CameraConfig
 from skyscout.slam.config import MapConfig
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.slam.mapping import CellState, OccupancyGrid2D, depth_cloud

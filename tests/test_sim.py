@@ -268,8 +268,8 @@ def test_a_hard_landing_is_a_crash_and_a_gentle_one_is_not(room):
 
 
 def test_drifting_odometry_is_seeded_and_drifts_like_a_random_walk():
-    from skyscout.config import DriftingOdometryConfig
     from skyscout.messages import GroundTruth
+    from skyscout.sim.config import DriftingOdometryConfig
     from skyscout.sim.odometry import DriftingOdometry
 
     cfg = DriftingOdometryConfig(drift_m_per_sqrt_s=0.01, yaw_drift_rad_per_sqrt_s=0.0, noise_m=0.0)

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from skyscout.config import SlamConfig
 from skyscout.slam.backend import SlamBackend
+from skyscout.slam.config import SlamConfig
 from skyscout.slam.mapping import CellState, OccupancyMap3D, load_map_server
 from skyscout.slam.memory import Memory
 from skyscout.sources.tum import TumRgbdReader

@@ -1,4 +1,5 @@
-"""Configuration: one small pydantic model per block, nested in one ``Settings``.
+"""Configuration: ``Settings`` nests every block's config (each beside its block, ``<package>/config.py``),
+plus the mission's and the runners'.
 
 Loaded from a YAML profile with dotted overrides (``sim.camera.rate_hz=15``). Unknown keys and
 out-of-range values raise ``ConfigError`` naming the key. Every run folder gets the resolved YAML.
@@ -12,108 +13,38 @@ from typing import Any, Literal
 import yaml
 from pydantic import Field, ValidationError
 
+from skyscout.autopilot.config import AutopilotConfig, MavlinkConfig
 from skyscout.configbase import ConfigBlock as _Block
 from skyscout.errors import ConfigError
 from skyscout.explore.config import ExploreConfig
 from skyscout.fusion.config import FusionConfig
-from skyscout.hardware_config import HardwareConfig
 from skyscout.height.config import HeightConfig
 from skyscout.planning.config import PlanningConfig
-from skyscout.slam.backend_config import LoopClosureConfig, MemoryConfig, PoseGraphConfig
-from skyscout.slam.config import MapConfig, NodeConfig, OdometryConfig
+from skyscout.sim.config import SimConfig
+from skyscout.slam.config import SlamConfig
+from skyscout.sources.config import RealsenseConfig, ReplayTopicsConfig, UartConfig
 
 
-class CameraConfig(_Block):
-    """RGB-D camera like the Intel RealSense D435i (datasheet rev. 009, depth module D430)."""
+class FlyLiveConfig(_Block):
+    """``skyscout fly``: the live runner (``hardware.fly.*``)."""
 
-    rate_hz: float = Field(30.0, gt=0, le=90)
-    width: Literal[640, 320] = 640
-    height: Literal[480, 240] = 480
-    fovy_deg: float = Field(58.0, gt=10, lt=120)  # D435 depth vertical FOV 58 deg
-    mount_offset_m: tuple[float, float, float] = (0.10, 0.0, 0.0)  # §5.2: 10 cm ahead of the CoG
-    min_depth_m: float = Field(0.28, ge=0.05)  # D435 minimum Z at 848x480
-    max_depth_m: float = Field(8.0, gt=0.5, le=20.0)
-    baseline_m: float = Field(0.050, gt=0)  # D435 stereo baseline 50 mm
-    subpixel: float = Field(0.08, ge=0)  # stereo subpixel RMS: sigma_z = z^2 * subpixel / (f * b)
-    enabled: bool = True
-    # fault injection, for the odometry-loss handling: the colour image goes black for blackout_s (lights
-    # out; the IR depth still works) at Poisson onsets, blackouts_per_min on average (0: never)
-    blackouts_per_min: float = Field(0.0, ge=0.0)
-    blackout_s: float = Field(0.3, gt=0.0)
+    rangefinder: Literal["uart", "autopilot", "none"] = "uart"  # where the live range comes from
+    hover_s: float = Field(10.0, ge=0.0)  # --mission hover: hold this long at the take-off altitude
+    replay_speed: float = Field(1.0, gt=0.0, le=20.0)  # replay:BAG sources are paced at this x real time
+    # the fused state is sent at hardware.mavlink.rate_hz carried forward to the present; older than this
+    # (the stack has fallen behind its sensors) it is stale and not sent
+    max_pose_age_s: float = Field(0.25, gt=0.0, le=2.0)
+    mission_rate_hz: float = Field(20.0, gt=0.0, le=200.0)
+    max_time_s: float = Field(900.0, gt=0.0)
 
+class HardwareConfig(_Block):
+    """The hardware path's settings (``hardware.*``)."""
 
-class RangefinderConfig(_Block):
-    """Downward time-of-flight rangefinder like the ST VL53L1X (datasheet DS12385 rev. 15)."""
-
-    rate_hz: float = Field(50.0, gt=0, le=100)  # VL53L1X up to 50 Hz in short mode
-    max_range_m: float = Field(4.0, gt=0.1, le=10.0)  # long-distance mode, dark target
-    min_range_m: float = Field(0.04, ge=0.0)
-    noise_std_m: float = Field(0.003, ge=0.0)  # "a few mm" ranging standard deviation
-    mount_offset_m: tuple[float, float, float] = (0.0, 0.0, -0.05)
-
-
-class ImuConfig(_Block):
-    """IMU noise, defaults from the ADIS16448 values of the EuRoC MAV dataset (Burri et al. 2016)."""
-
-    rate_hz: float = Field(200.0, gt=0, le=2000)
-    gyro_noise_density: float = Field(1.6968e-4, ge=0)  # rad/s/sqrt(Hz)
-    gyro_random_walk: float = Field(1.9393e-5, ge=0)  # rad/s^2/sqrt(Hz)
-    accel_noise_density: float = Field(2.0e-3, ge=0)  # m/s^2/sqrt(Hz)
-    accel_random_walk: float = Field(3.0e-3, ge=0)  # m/s^3/sqrt(Hz)
-
-
-class VehicleConfig(_Block):
-    """An Iris-like quadrotor (3DR Iris+: 1.28-1.5 kg, 550 mm motor-to-motor)."""
-
-    mass_kg: float = Field(1.5, gt=0.1, le=10)
-    arm_length_m: float = Field(0.275, gt=0.05, le=1.0)
-    inertia_kg_m2: tuple[float, float, float] = (0.029, 0.029, 0.055)
-    max_thrust_per_motor_n: float = Field(9.0, gt=0)
-    motor_time_constant_s: float = Field(0.03, gt=0, le=0.5)
-    yaw_moment_per_thrust_m: float = Field(0.016, gt=0)  # rotor drag torque / thrust
-    linear_drag_n_s_m: float = Field(0.25, ge=0)
-    hard_landing_speed_m_s: float = Field(1.5, gt=0)
-
-
-class DriftingOdometryConfig(_Block):
-    """The simulator's drifting odometry (ground truth + random walk); RTAB-Map F2M drifts ~1-2 % indoors."""
-
-    drift_m_per_sqrt_s: float = Field(0.003, ge=0)
-    yaw_drift_rad_per_sqrt_s: float = Field(0.0005, ge=0)
-    noise_m: float = Field(0.002, ge=0)
-
-
-class SimConfig(_Block):
-    """The MuJoCo simulator: physics rate, sensors, vehicle."""
-
-    physics_rate_hz: float = Field(600.0, gt=50, le=5000)
-    camera: CameraConfig = CameraConfig()
-    rangefinder: RangefinderConfig = RangefinderConfig()
-    imu: ImuConfig = ImuConfig()
-    vehicle: VehicleConfig = VehicleConfig()
-    odometry: DriftingOdometryConfig = DriftingOdometryConfig()
-    gl_backend: Literal["egl", "osmesa"] = "egl"
-
-
-class AutopilotConfig(_Block):
-    """The simulated flight controller (ArduPilot Copter on external navigation)."""
-
-    max_speed_m_s: float = Field(0.5, gt=0, le=10)  # WPNAV_SPEED-like horizontal limit
-    max_climb_m_s: float = Field(0.5, gt=0, le=5)
-    max_yaw_rate_deg_s: float = Field(45.0, gt=0, le=360)
-    # land after this long without vision (ArduPilot's EKF falls back and lands after ~7 s; 3 s here, so
-    # a mission can hold through a short odometry loss and continue, mission.max_lost_s = 2 s)
-    vision_timeout_s: float = Field(3.0, gt=0, le=30)
-    takeoff_speed_m_s: float = Field(0.5, gt=0, le=5)
-    land_speed_m_s: float = Field(0.4, gt=0, le=5)
-    waypoint_radius_m: float = Field(0.1, gt=0)
-    pos_gain: float = Field(1.0, gt=0)
-    vel_gain: float = Field(2.5, gt=0)
-    vel_integral_gain: float = Field(0.8, ge=0)
-    att_gain: float = Field(6.0, gt=0)  # rad/s per rad
-    rate_gain: float = Field(18.0, gt=0)  # 1/s
-    max_tilt_deg: float = Field(25.0, gt=1, le=60)
-    vision_noise_m: float = Field(0.01, gt=0)
+    mavlink: MavlinkConfig = MavlinkConfig()
+    uart: UartConfig = UartConfig()
+    realsense: RealsenseConfig = RealsenseConfig()
+    replay: ReplayTopicsConfig = ReplayTopicsConfig()
+    fly: FlyLiveConfig = FlyLiveConfig()
 
 
 class RunConfig(_Block):
@@ -122,17 +53,6 @@ class RunConfig(_Block):
     runs_dir: Path = Path("runs")
     seed: int = Field(0, ge=0)
     record: bool = False
-
-
-class SlamConfig(_Block):
-    """Visual SLAM (§4.1): F2M odometry, nodes, memory, loop closure, pose graph, global map."""
-
-    odometry: OdometryConfig = OdometryConfig()
-    nodes: NodeConfig = NodeConfig()
-    memory: MemoryConfig = MemoryConfig()
-    loop_closure: LoopClosureConfig = LoopClosureConfig()
-    pose_graph: PoseGraphConfig = PoseGraphConfig()
-    mapping: MapConfig = MapConfig()
 
 
 class MissionConfig(_Block):

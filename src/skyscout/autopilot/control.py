@@ -6,9 +6,10 @@ import math
 
 import numpy as np
 
+from skyscout.autopilot.config import AutopilotConfig
 from skyscout.autopilot.estimator import GRAVITY_M_S2
-from skyscout.config import AutopilotConfig, VehicleConfig
 from skyscout.geometry import cross3
+from skyscout.sim.config import VehicleConfig
 from skyscout.sim.vehicle import Mixer
 
 

@@ -37,6 +37,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its wire proto
 from pymavlink import mavutil  # noqa: E402
 
 from skyscout.autopilot.base import AutopilotEvent, AutopilotState, FlightMode  # noqa: E402
+from skyscout.autopilot.config import MavlinkConfig  # noqa: E402
 from skyscout.autopilot.mavlink_frames import (  # noqa: E402
     pose_enu_to_ned,
     vector_enu_to_ned,
@@ -46,7 +47,6 @@ from skyscout.autopilot.mavlink_frames import (  # noqa: E402
     yaw_ned_to_enu,
 )
 from skyscout.errors import AutopilotError, ConfigError  # noqa: E402
-from skyscout.hardware_config import MavlinkConfig  # noqa: E402
 from skyscout.messages import PoseEstimate, RangeSample, RangeStatus  # noqa: E402
 
 log = logging.getLogger(__name__)

@@ -6,9 +6,9 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+from skyscout.autopilot.config import MavlinkConfig
 from skyscout.autopilot.params import ardupilot_parameters, parameter_table
 from skyscout.errors import AutopilotError
-from skyscout.hardware_config import MavlinkConfig
 
 log = logging.getLogger(__name__)
 

@@ -12,11 +12,12 @@ import math
 import numpy as np
 
 from skyscout.autopilot.base import AutopilotEvent, AutopilotState, FlightMode
+from skyscout.autopilot.config import AutopilotConfig
 from skyscout.autopilot.control import CascadedController
 from skyscout.autopilot.estimator import GRAVITY_M_S2, NavEstimator
-from skyscout.config import AutopilotConfig, VehicleConfig
 from skyscout.errors import AutopilotError
 from skyscout.messages import ImuSample, PoseEstimate
+from skyscout.sim.config import VehicleConfig
 
 IDLE_THRUST_FRACTION = 0.05  # motors spin at idle when armed on the ground
 # ArduCopter's land detector (land_detector.cpp): throttle low, descent rate below 1 m/s and the earth-frame

@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 
-from skyscout.config import DriftingOdometryConfig
 from skyscout.geometry import euler_to_matrix
 from skyscout.messages import GroundTruth, PoseEstimate
+from skyscout.sim.config import DriftingOdometryConfig
 
 
 class DriftingOdometry:

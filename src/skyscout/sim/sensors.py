@@ -7,8 +7,8 @@ import math
 import mujoco
 import numpy as np
 
-from skyscout.config import CameraConfig, ImuConfig, RangefinderConfig
 from skyscout.messages import CameraIntrinsics, ImuSample, RangeSample, RangeStatus, RgbdFrame
+from skyscout.sim.config import CameraConfig, ImuConfig, RangefinderConfig
 from skyscout.sim.vehicle import VEHICLE_BODY, VEHICLE_GEOM_GROUP
 
 

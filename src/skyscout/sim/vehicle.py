@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skyscout.config import SimConfig, VehicleConfig
+from skyscout.sim.config import SimConfig, VehicleConfig
 
 VEHICLE_BODY = "vehicle"
 VEHICLE_GEOM_GROUP = 3

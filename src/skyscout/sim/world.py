@@ -12,10 +12,10 @@ import time
 import mujoco
 import numpy as np
 
-from skyscout.config import SimConfig
 from skyscout.errors import SimulationError
 from skyscout.geometry import make_T, quat_wxyz_to_matrix
 from skyscout.messages import GroundTruth, Message
+from skyscout.sim.config import SimConfig
 from skyscout.sim.crash import Crash, CrashDetector
 from skyscout.sim.gl import create_gl_context
 from skyscout.sim.scene import Scene, scene_to_mjcf

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from skyscout.config import SlamConfig
 from skyscout.geometry import invert_T
 from skyscout.messages import CameraIntrinsics, RgbdFrame
+from skyscout.slam.config import SlamConfig
 from skyscout.slam.loop_closure import LoopClosureDetector, LoopResult
 from skyscout.slam.mapping import OccupancyGrid2D, OccupancyMap3D, depth_cloud, project_grid
 from skyscout.slam.memory import Memory, information_matrix

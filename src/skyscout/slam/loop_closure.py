@@ -43,8 +43,7 @@ import numpy as np
 
 from skyscout.geometry import invert_T
 from skyscout.messages import CameraIntrinsics
-from skyscout.slam.backend_config import LoopClosureConfig
-from skyscout.slam.config import OdometryConfig
+from skyscout.slam.config import LoopClosureConfig, OdometryConfig
 from skyscout.slam.features import Features, hamming
 from skyscout.slam.memory import Link, Memory, information_matrix
 from skyscout.slam.pnp import estimate_pose, rotation_deg

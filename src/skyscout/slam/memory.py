@@ -41,7 +41,7 @@ from typing import Literal
 import numpy as np
 
 from skyscout.errors import InputError, SkyscoutError
-from skyscout.slam.backend_config import MemoryConfig
+from skyscout.slam.config import MemoryConfig
 from skyscout.slam.features import Features
 from skyscout.slam.vocabulary import DESC_BYTES, Vocabulary
 

@@ -25,7 +25,7 @@ import gtsam
 import numpy as np
 
 from skyscout.errors import SkyscoutError
-from skyscout.slam.backend_config import PoseGraphConfig
+from skyscout.slam.config import PoseGraphConfig
 from skyscout.slam.memory import Link, Memory
 
 log = logging.getLogger(__name__)

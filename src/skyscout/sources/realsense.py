@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from skyscout.errors import InputError
-from skyscout.hardware_config import RealsenseConfig
 from skyscout.messages import CameraIntrinsics, RgbdFrame
+from skyscout.sources.config import RealsenseConfig
 
 log = logging.getLogger(__name__)
 

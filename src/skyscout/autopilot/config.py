@@ -1,19 +1,35 @@
-"""Configuration of the hardware path: MAVLink link, live sensors, replay topics.
-
-Kept free of heavy imports (config.py imports it): pymavlink, pyserial and rosbags are imported by the
-modules that use these blocks, never here.
-"""
+"""Configuration of the flight controllers: the simulated one (``autopilot.*``) and the MAVLink link to a real
+one (``hardware.mavlink.*``). Free of heavy imports: pymavlink is imported by the modules that use it."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Literal
 
 from pydantic import Field
 
 from skyscout.configbase import ConfigBlock as _Block
 
-_Topic = Annotated[str, Field(pattern=r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")]
+
+class AutopilotConfig(_Block):
+    """The simulated flight controller (ArduPilot Copter on external navigation)."""
+
+    max_speed_m_s: float = Field(0.5, gt=0, le=10)  # WPNAV_SPEED-like horizontal limit
+    max_climb_m_s: float = Field(0.5, gt=0, le=5)
+    max_yaw_rate_deg_s: float = Field(45.0, gt=0, le=360)
+    # land after this long without vision (ArduPilot's EKF falls back and lands after ~7 s; 3 s here, so
+    # a mission can hold through a short odometry loss and continue, mission.max_lost_s = 2 s)
+    vision_timeout_s: float = Field(3.0, gt=0, le=30)
+    takeoff_speed_m_s: float = Field(0.5, gt=0, le=5)
+    land_speed_m_s: float = Field(0.4, gt=0, le=5)
+    waypoint_radius_m: float = Field(0.1, gt=0)
+    pos_gain: float = Field(1.0, gt=0)
+    vel_gain: float = Field(2.5, gt=0)
+    vel_integral_gain: float = Field(0.8, ge=0)
+    att_gain: float = Field(6.0, gt=0)  # rad/s per rad
+    rate_gain: float = Field(18.0, gt=0)  # 1/s
+    max_tilt_deg: float = Field(25.0, gt=1, le=60)
+    vision_noise_m: float = Field(0.01, gt=0)
 
 
 class MavlinkConfig(_Block):
@@ -57,56 +73,3 @@ class MavlinkConfig(_Block):
     # "external_nav" leaves the EKF without height when the poses stop (a measured fly-away on ArduPilot SITL)
     position_source_z: Literal["baro", "rangefinder", "external_nav"] = "baro"
     waypoint_radius_m: float = Field(0.15, gt=0.0)
-
-
-class UartConfig(_Block):
-    """The microcontroller (ESP32-like) streaming rangefinder and IMU frames (``hardware.uart.*``)."""
-
-    port: str = "/dev/ttyUSB0"
-    baud: int = Field(921600, gt=0)
-    read_timeout_s: float = Field(0.02, gt=0.0)
-
-
-class RealsenseConfig(_Block):
-    """The RealSense camera (D435/D435i) through pyrealsense2 (``hardware.realsense.*``)."""
-
-    width: int = Field(640, gt=0)
-    height: int = Field(480, gt=0)
-    fps: int = Field(30, gt=0, le=90)
-    serial: str | None = None  # None: the first device
-    frame_timeout_s: float = Field(5.0, gt=0.0)
-
-
-class ReplayTopicsConfig(_Block):
-    """Topic names of a replayed bag (``hardware.replay.*``); the defaults are those ``--record`` writes."""
-
-    color_image: _Topic = "/camera/color/image_raw"
-    depth_image: _Topic = "/camera/depth/image_raw"
-    camera_info: _Topic = "/camera/color/camera_info"
-    rangefinder: _Topic = "/rangefinder/range"
-    imu: _Topic = "/imu/data"
-    tf: _Topic = "/tf"
-    groundtruth_odom: _Topic = "/groundtruth/odom"
-
-
-class FlyLiveConfig(_Block):
-    """``skyscout fly``: the live runner (``hardware.fly.*``)."""
-
-    rangefinder: Literal["uart", "autopilot", "none"] = "uart"  # where the live range comes from
-    hover_s: float = Field(10.0, ge=0.0)  # --mission hover: hold this long at the take-off altitude
-    replay_speed: float = Field(1.0, gt=0.0, le=20.0)  # replay:BAG sources are paced at this x real time
-    # the fused state is sent at hardware.mavlink.rate_hz carried forward to the present; older than this
-    # (the stack has fallen behind its sensors) it is stale and not sent
-    max_pose_age_s: float = Field(0.25, gt=0.0, le=2.0)
-    mission_rate_hz: float = Field(20.0, gt=0.0, le=200.0)
-    max_time_s: float = Field(900.0, gt=0.0)
-
-
-class HardwareConfig(_Block):
-    """The hardware path's settings (``hardware.*``)."""
-
-    mavlink: MavlinkConfig = MavlinkConfig()
-    uart: UartConfig = UartConfig()
-    realsense: RealsenseConfig = RealsenseConfig()
-    replay: ReplayTopicsConfig = ReplayTopicsConfig()
-    fly: FlyLiveConfig = FlyLiveConfig()
