@@ -36,19 +36,17 @@ from skyscout.stack import Estimator, NavStack
 
 log = logging.getLogger(__name__)
 
-VEHICLE_RADIUS_M = 0.3  # Iris-like: 0.55 m across the rotors
-
-
-def check_takeoff(scene: Scene, altitude_m: float) -> None:
-    """SceneError when something is within the vehicle's radius of the vertical climb above the spawn."""
+def check_takeoff(scene: Scene, altitude_m: float, radius_m: float) -> None:
+    """SceneError when something is within ``radius_m`` (the vehicle's, ``planning.vff.vehicle_radius_m``)
+    of the vertical climb above the spawn."""
     z = np.linspace(0.15, altitude_m + 0.3, 12)
     pts = np.column_stack([np.full_like(z, scene.spawn.x), np.full_like(z, scene.spawn.y), z])
     d = distance_to_boxes(pts, object_boxes(scene))
-    if np.min(d) < VEHICLE_RADIUS_M:
+    if np.min(d) < radius_m:
         k = int(np.argmin(d))
         raise SceneError(f"scene '{scene.name}': the drone cannot take off at the spawn ({scene.spawn.x}, "
                          f"{scene.spawn.y}): an obstacle is {d[k]:.2f} m from the climb at z = {z[k]:.2f} m "
-                         f"(needs {VEHICLE_RADIUS_M} m)")
+                         f"(needs {radius_m} m)")
 
 
 class _Progress:
@@ -88,7 +86,7 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     """Fly the mission; return ``metrics.json``'s object (also written into ``runs/explore-<UTC>/``)."""
     scene = load_scene(scene_name)
     mc = settings.mission
-    check_takeoff(scene, mc.takeoff_altitude_m)
+    check_takeoff(scene, mc.takeoff_altitude_m, settings.planning.vff.vehicle_radius_m)
     sim_cfg = settings.sim.model_copy(update={"camera": settings.sim.camera.model_copy(
         update={"rate_hz": mc.camera_rate_hz})})  # the mission's camera rate (see MissionConfig)
     settings = settings.model_copy(update={"autopilot": settings.autopilot.model_copy(
