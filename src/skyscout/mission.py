@@ -13,6 +13,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -21,7 +22,42 @@ from skyscout.config import MissionConfig
 from skyscout.explore.selection import FrontierSelector, Outcome
 from skyscout.geometry import wrap_angle
 from skyscout.planning.route import RouteCheck, grid_route
-from skyscout.stack import NavStack
+
+if TYPE_CHECKING:
+    from contextlib import AbstractContextManager
+
+    from skyscout.config import Settings
+    from skyscout.explore.frontiers import FrontierResult
+    from skyscout.planning.safety import ReactiveStop
+    from skyscout.planning.vff import VffStep
+    from skyscout.slam.mapping import OccupancyGrid2D
+
+
+class MissionStack(Protocol):
+    """What the mission asks of the onboard stack (``NavStack`` implements it; tests give small fakes)."""
+
+    settings: Settings  # the mission reads ``settings.explore`` (the selector's config)
+    grid: OccupancyGrid2D | None  # the planner's 2-D grid (None before the first map)
+    stop: ReactiveStop  # the reactive stop (§4.5): latched, released by a new target
+    last_vff: VffStep | None  # the VFF's last step
+
+    def update_map(self) -> OccupancyGrid2D | None:
+        """Bring ``grid`` (and the planner's obstacles) up to date with the map."""
+
+    def detect_frontiers(self, position_m: np.ndarray) -> FrontierResult | None:
+        """§4.4 WFD from ``position_m`` (3,); None while there is no free cell to start from."""
+
+    def is_reachable(self, goal_xy_m: np.ndarray, z_m: float) -> bool:
+        """§4.5: no occupied voxel at the goal."""
+
+    def plan(self, position_m: np.ndarray, goal_m: np.ndarray) -> VffStep:
+        """§4.5 eqs. 12-15: the VFF's next waypoint towards ``goal_m``."""
+
+    def set_motion_path(self, path_world_m: np.ndarray | None) -> None:
+        """(K, 3) world path the vehicle is about to fly (the reactive stop's corridor), or None."""
+
+    def timed(self, block: str) -> AbstractContextManager[None]:
+        """Time a block call under ``block`` in the stack's timings."""
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +109,7 @@ class MissionCounters:
 class Mission:
     """``step(t, position_m, yaw_rad, lost)`` once per physics step; commands go to ``autopilot``."""
 
-    def __init__(self, stack: NavStack, autopilot: Autopilot, config: MissionConfig, home_xyz_m: np.ndarray,
+    def __init__(self, stack: MissionStack, autopilot: Autopilot, config: MissionConfig, home_xyz_m: np.ndarray,
                  home_yaw_rad: float, on_event: Callable[..., None] | None = None) -> None:
         self.stack, self.ap, self.config = stack, autopilot, config
         self.home = np.array(home_xyz_m, dtype=np.float64)
@@ -243,7 +279,7 @@ class Mission:
 
         def route_check() -> RouteCheck:  # the same open cells as _plan_route's fallback clearance, built once
             if not routes:
-                with self.stack._timed("route"):
+                with self.stack.timed("route"):
                     assert self.stack.grid is not None  # update_map ran before the selection
                     routes.append(RouteCheck(self.stack.grid, position_m[:2], self.config.route_min_clearance_m,
                                              self.config.grid_erosion_m))
@@ -369,7 +405,7 @@ class Mission:
         grid = self.stack.grid
         if grid is None or self._goal is None:
             return False
-        with self.stack._timed("route"):
+        with self.stack.timed("route"):
             # clear of the reactive-stop corridor where there is room, the least clearance only where there is
             # not (a door: docs/planning.md "Doorways")
             route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_min_clearance_m,

@@ -23,7 +23,7 @@ import numpy as np
 
 from skyscout.config import Settings
 from skyscout.explore.frontiers import FrontierDetector, FrontierResult, NoFreeCell
-from skyscout.fusion.kalman import FusionKalman
+from skyscout.fusion.kalman import FusedState, FusionKalman
 from skyscout.geometry import T_body_camera, invert_T
 from skyscout.height.estimator import HeightEstimate, HeightEstimator
 from skyscout.messages import ImuSample, PoseEstimate, RangeSample, RgbdFrame
@@ -105,7 +105,7 @@ class NavStack:
             self._grid_stale = True
 
     @contextmanager
-    def _timed(self, block: str) -> Iterator[None]:
+    def timed(self, block: str) -> Iterator[None]:
         t0 = time.perf_counter()
         try:
             yield
@@ -131,21 +131,21 @@ class NavStack:
         if self.slam is not None:  # §4.1.1 the odometry's rotation prior, rates in the camera frame
             self.slam.odometry.add_gyro(imu.t, self._T_camera_body[:3, :3] @ imu.gyro_rad_s)
         if self.height is not None:
-            with self._timed("height"):
+            with self.timed("height"):
                 self.height.update_imu(imu)  # §4.2 vertical acceleration for the height filter
-        with self._timed("fusion"):
+        with self.timed("fusion"):
             self.fusion.update_imu(imu)  # §4.3 eq. 11: rates and accelerations
 
     def on_range(self, sample: RangeSample) -> None:
         self._t = sample.t
         if self.estimator != "full" or self.height is None:
             return
-        with self._timed("height"):
+        with self.timed("height"):
             h = self.height.update_range(sample)  # §4.2 Hough ground plane + height Kalman filter
         if h is not None:
             self.last_height = h
             if h.accepted and self.fusion.initialised:
-                with self._timed("fusion"):
+                with self.timed("fusion"):
                     self.fusion.update_height_estimate(h)  # §4.3: the height estimate as an observation
 
     def on_frame(self, frame: RgbdFrame, T_world_body_true: np.ndarray | None = None) -> FrameOutput:
@@ -156,10 +156,10 @@ class NavStack:
         if self.slam is not None:
             if self.slam.stats.frames == 0 and T_world_body_true is not None:
                 self.slam.start_at(T_world_body_true @ self.T_body_camera)  # the known take-off pose
-            with self._timed("slam"):
+            with self.timed("slam"):
                 step = self.slam.update(frame)  # §4.1 odometry, memory, loop closure, graph, map
             if step.node_id is not None:
-                with self._timed("grid"):
+                with self.timed("grid"):
                     node = self.slam.memory.node(step.node_id)
                     self.projected.insert_node(node.T_world_camera, node.cloud)
                 if step.optimised is not None:
@@ -172,15 +172,15 @@ class NavStack:
                 vision = PoseEstimate(frame.t, step.pose @ self._T_camera_body, o.quality,
                                       o.reset_counter + self.fusion_resets)
                 self.last_vision = vision
-                with self._timed("fusion"):
+                with self.timed("fusion"):
                     self.fusion.update_pose(vision)  # §4.3 eq. 11: position + Euler angles (eqs. 6-8)
                 if self.height is not None:  # its floor plane restarts only on odometry resets and large jumps
-                    with self._timed("height"):
+                    with self.timed("height"):
                         self.height.update_odometry(replace(vision, reset_counter=o.reset_counter + self.pose_jumps))
         elif T_world_body_true is not None:
-            with self._timed("mapping"):
+            with self.timed("mapping"):
                 self._insert_true(frame, T_world_body_true @ self.T_body_camera)
-        with self._timed("stop"):
+        with self.timed("stop"):
             stop = self.stop.update(frame, self._path_in_camera(frame.t, T_world_body_true, vision))  # §4.5
         self.lost = lost
         return FrameOutput(vision, lost, stop)
@@ -225,13 +225,20 @@ class NavStack:
         self.projected.insert_node(T_world_camera, cloud)
         self._last_insert = (frame.t, T_world_camera.copy())
 
+    def fused_state(self, t: float) -> FusedState | None:
+        """The fused state carried forward to ``t`` (never back before the filter's last update), None before
+        the filter starts: the pose the mission plans from with the full estimator."""
+        if not self.fusion.initialised:
+            return None
+        return self.fusion.predict(max(t, self.fusion.t))
+
     def pose_for_autopilot(self, t: float) -> PoseEstimate | None:
         """The fused pose for the autopilot's external-navigation input: None before the first pose and
         while the SLAM's latest frame is lost (never a pose the odometry did not give; the autopilot coasts
         and, after its own vision timeout, lands - as ``skyscout fly`` does on hardware)."""
         if self.estimator != "full" or not self.fusion.initialised or self.lost:
             return None
-        with self._timed("fusion"):
+        with self.timed("fusion"):
             return self.fusion.pose_estimate(max(t, self.fusion.t))
 
     # ------------------------------------------------------------------ planning side
@@ -247,7 +254,7 @@ class NavStack:
         """The planner's snapshot: the 2-D grid (§4.4) and the obstacle index for reachability and VFF (§4.5).
 
         Obstacles are the occupied cells of the band, as columns at the flight altitude (2.5-D, §4.4)."""
-        with self._timed("grid"):
+        with self.timed("grid"):
             if self._grid_stale and self.slam is not None and self._t >= self._next_rebuild_t:
                 self.projected.rebuild(self.slam.node_clouds())  # after a loop closure: corrected poses
                 self._grid_stale = False
@@ -265,7 +272,7 @@ class NavStack:
     def detect_frontiers(self, position_m: np.ndarray) -> FrontierResult | None:
         if self.grid is None:
             return None
-        with self._timed("frontiers"):
+        with self.timed("frontiers"):
             out = self.frontiers.update(self.grid, position_m[:2])  # §4.4 WFD
         if isinstance(out, NoFreeCell):  # no known free cell under the vehicle yet: look again later
             log.debug("no frontier detection: %s", out.reason)
@@ -274,11 +281,11 @@ class NavStack:
         return out
 
     def is_reachable(self, goal_xy_m: np.ndarray, z_m: float) -> bool:
-        with self._timed("reachability"):
+        with self.timed("reachability"):
             return self.reachability.is_reachable(np.array([goal_xy_m[0], goal_xy_m[1], z_m]))  # §4.5
 
     def plan(self, position_m: np.ndarray, goal_m: np.ndarray) -> VffStep:
-        with self._timed("vff"):
+        with self.timed("vff"):
             self.last_vff = self.vff.step(position_m, goal_m)  # §4.5 eqs. 12-15
             return self.last_vff
 

@@ -141,8 +141,7 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
             gt = flight.groundtruth(out)
             if estimator == "groundtruth":
                 pos, yaw = gt.T_world_body[:3, 3].copy(), _yaw(gt.T_world_body)
-            elif stack.fusion.initialised:
-                fs = stack.fusion.predict(max(flight.t, stack.fusion.t))
+            elif (fs := stack.fused_state(flight.t)) is not None:
                 pos, yaw = np.array(fs.position_m), float(fs.euler_rad[2])
             else:
                 pos, yaw = None, 0.0
@@ -200,8 +199,9 @@ def _record(t: float, T_world_body: np.ndarray, pos: np.ndarray | None, yaw: flo
            "yaw_true": _yaw(T_world_body), "roll_true": roll, "pitch_true": pitch}
     if pos is not None:
         row.update(x_est=pos[0], y_est=pos[1], z_est=pos[2], yaw_est=yaw)
-    if estimator == "full" and stack.fusion.initialised:
-        r, p, _ = stack.fusion.predict(max(t, stack.fusion.t)).euler_rad
+    fused = stack.fused_state(t) if estimator == "full" else None
+    if fused is not None:
+        r, p, _ = fused.euler_rad
         row.update(roll_est=r, pitch_est=p)
     v = stack.last_vision
     if v is not None:

@@ -328,7 +328,7 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
                 for r in ap.drain_ranges():
                     stack.on_range(r)
                     counts["ranges_from_autopilot"] += 1
-            fused = stack.fusion.predict(max(t, stack.fusion.t)) if stack.fusion.initialised else None
+            fused = stack.fused_state(t)
             relay.publish(None if lost else fused)  # a lost frame is never sent
             if mission is None:
                 if t >= next_ready_check:
@@ -436,7 +436,7 @@ def _make_mission(name: str, stack: Any, ap: Any, settings: Settings) -> Any:
         return HoverMission(ap, mc.takeoff_altitude_m, settings.hardware.fly.hover_s)
     from skyscout.mission import Mission
 
-    p = stack.fusion.predict(stack.fusion.t) if stack.fusion.initialised else None
+    p = stack.fused_state(stack.fusion.t)
     home = np.zeros(3) if p is None else np.array(p.position_m)
     yaw = 0.0 if p is None else float(p.euler_rad[2])
     return Mission(stack, ap, mc, home, yaw)
