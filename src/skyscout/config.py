@@ -100,6 +100,12 @@ class MissionConfig(_Block):
     flaky_losses: int = Field(3, ge=2)
     flaky_window_s: float = Field(5.0, gt=0.0)
     flaky_steady_s: float = Field(1.5, gt=0.0)
+
+
+class StackConfig(_Block):
+    """The onboard stack's own settings (``stack.*``): how it reacts to map corrections, and the groundtruth
+    estimator's map insertion."""
+
     # a loop-closure correction larger than this is a pose jump: the planner's grid is rebuilt from the
     # corrected nodes (at most every grid_rebuild_interval_s) and the height block restarts its floor plane
     # (the fusion has its own, finer threshold: fusion.reset_on_correction_m)
@@ -120,6 +126,7 @@ class Settings(_Block):
     fusion: FusionConfig = FusionConfig()
     explore: ExploreConfig = ExploreConfig()
     planning: PlanningConfig = PlanningConfig()
+    stack: StackConfig = StackConfig()
     mission: MissionConfig = MissionConfig()
     hardware: HardwareConfig = HardwareConfig()
     run: RunConfig = RunConfig()

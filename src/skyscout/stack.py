@@ -79,7 +79,7 @@ class NavStack:
         self.projected = ProjectedGrid(settings.slam.mapping)  # the planner's 2-D grid, updated per node
         self._grid_stale = False
         self._next_rebuild_t = -np.inf
-        self.pose_jumps = 0  # loop-closure corrections larger than mission.correction_m / correction_deg
+        self.pose_jumps = 0  # loop-closure corrections larger than stack.correction_m / correction_deg
         self._T_map_odom_seen = np.eye(4)
         self.fusion_resets = 0  # corrections larger than fusion.reset_on_correction_m / _deg
         self._T_map_odom_fused = np.eye(4)
@@ -87,7 +87,7 @@ class NavStack:
     def _on_correction(self) -> None:
         """After a pose-graph optimisation: a pose jump for the fusion (MAVLink reset semantics) when the
         correction moved the pose beyond a centimetre (a smaller one is absorbed as an observation); a grid
-        rebuild when it moved the map beyond mission.correction_m / correction_deg."""
+        rebuild when it moved the map beyond stack.correction_m / correction_deg."""
         assert self.slam is not None  # corrections come from the SLAM back end
         T = self.slam.T_map_odom
 
@@ -95,7 +95,7 @@ class NavStack:
             D = invert_T(ref) @ T
             return float(np.linalg.norm(D[:3, 3])) > m or rotation_deg(D[:3, :3]) > deg
 
-        f, c = self.settings.fusion, self.settings.mission
+        f, c = self.settings.fusion, self.settings.stack
         if moved(self._T_map_odom_fused, f.reset_on_correction_m, f.reset_on_correction_deg):
             self.fusion_resets += 1
             self._T_map_odom_fused = T.copy()
@@ -211,7 +211,7 @@ class NavStack:
         return (path - T[:3, 3]) @ T[:3, :3]  # R^T (p - t), row-wise
 
     def _insert_true(self, frame: RgbdFrame, T_world_camera: np.ndarray) -> None:
-        c, m = self.settings.mission, self.settings.slam.mapping
+        c, m = self.settings.stack, self.settings.slam.mapping
         if self._last_insert is not None:
             t_last, T_last = self._last_insert
             D = invert_T(T_last) @ T_world_camera
@@ -258,7 +258,7 @@ class NavStack:
             if self._grid_stale and self.slam is not None and self._t >= self._next_rebuild_t:
                 self.projected.rebuild(self.slam.node_clouds())  # after a loop closure: corrected poses
                 self._grid_stale = False
-                self._next_rebuild_t = self._t + self.settings.mission.grid_rebuild_interval_s
+                self._next_rebuild_t = self._t + self.settings.stack.grid_rebuild_interval_s
             self.grid = self.projected.grid()
             if self.grid is None:
                 return None
