@@ -69,6 +69,8 @@ def rgbd_from_arrays(t: float, color_rgb: np.ndarray, depth_raw: np.ndarray, dep
     return RgbdFrame(t, color_rgb, depth, intrinsics)
 
 
+_END_DRAIN_MS = 1000  # after a recording reports its end: this long without a frame ends it
+
 class RealsenseCamera:
     """A started RealSense pipeline (live device or ``.bag`` playback) yielding aligned ``RgbdFrame`` s."""
 
@@ -121,13 +123,20 @@ class RealsenseCamera:
             align = not _same_geometry(depth, color)
         self.align = rs.align(rs.stream.color) if align else None
         self.frames_read = 0
+        self._seen_playing = False
         self._last_pair: tuple[int, int] | None = None
         log.info("RealSense %s: %dx%d, depth scale %.6f m, %s", "playback" if bag else "live", i.width, i.height,
                  self.depth_scale_m, "aligning depth to colour" if self.align else "depth already on colour grid")
 
     def _ended(self) -> bool:
-        """Whether a recording has played to its end."""
-        return self.playback is not None and self.playback.current_status() == self.rs.playback_status.stopped
+        """Whether a recording has played to its end: stopped after it was seen playing or gave a frame (a
+        playback not yet started also reads 'stopped': taken for the end, a loaded machine lost every frame)."""
+        if self.playback is None:
+            return False
+        status = self.playback.current_status()
+        if status == self.rs.playback_status.playing:
+            self._seen_playing = True
+        return status == self.rs.playback_status.stopped and (self._seen_playing or self.frames_read > 0)
 
     def frames(self) -> Iterator[RgbdFrame]:
         """Aligned frames until the recording ends (live: until closed; a silent camera is an InputError).
@@ -136,11 +145,17 @@ class RealsenseCamera:
         pairs whose timestamps agree within half a frame period are yielded, each pair once."""
         poll_ms = 100
         waited_ms = 0
+        after_end_ms = 0
         while True:
             ok, fs = self.pipeline.try_wait_for_frames(poll_ms)
             if not ok:
                 if self._ended():
-                    return
+                    # the playback reads ahead (non-real-time): 'stopped' comes while its last pairs still
+                    # wait in the pipeline's queue, so wait for them a while before calling it the end
+                    after_end_ms += poll_ms
+                    if after_end_ms >= _END_DRAIN_MS:
+                        return
+                    continue
                 waited_ms += poll_ms
                 if waited_ms >= 1e3 * self.config.frame_timeout_s:
                     if self.bag is not None:
@@ -149,7 +164,7 @@ class RealsenseCamera:
                         return
                     raise InputError(f"no RealSense frame within {self.config.frame_timeout_s:.0f} s")
                 continue
-            waited_ms = 0
+            waited_ms = after_end_ms = 0
             d0, c0 = fs.get_depth_frame(), fs.get_color_frame()
             if not d0 or not c0 or abs(d0.get_timestamp() - c0.get_timestamp()) > self._half_period_ms:
                 continue
