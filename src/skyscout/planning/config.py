@@ -34,10 +34,11 @@ class VffConfig(_Block):
     influence_radius_m: float = Field(1.0, gt=0.0, le=10.0)  # R, eq. 13: voxels farther exert no force
     safety_radius_m: float = Field(0.5, gt=0.0)  # r_s, eq. 14: the nearest-voxel term is 1 here
     vehicle_radius_m: float = Field(0.35, gt=0.0)  # the body's radius (r_v, docs/planning.md "Doorways")
-    # hard limit: a waypoint never comes closer to a voxel than this. The reactive stop's path corridor
-    # (planning.stop.half_width_path_m, 0.40): at r_v the VFF pushed its waypoint 0.35-0.40 m from a wall
-    # (repelled by a table top on the other side), the stop then fired on the path it was given
-    waypoint_clearance_m: float = Field(0.40, gt=0.0)
+    # hard limit: a waypoint never comes closer to a voxel centre than this: the reactive stop's path corridor
+    # (planning.stop.half_width_path_m, 0.40, measured to depth points on surfaces) plus half a 5 cm voxel. At
+    # r_v the VFF pushed its waypoint 0.35-0.40 m from a wall (repelled by a table top on the other side) and
+    # the stop fired on the path it was given; at 0.40 the 1.0 m doors still stopped it (docs/planning.md)
+    waypoint_clearance_m: float = Field(0.425, gt=0.0)
     # 2.5-D (§4.4): 0 keeps the forces horizontal (the vehicle holds its height), 1 = full 3-D
     vertical_weight: float = Field(1.0, ge=0.0, le=1.0)
     # repulsion is scaled by min(1, |g - p| / goal_relief_m) so goals near walls stay reachable
