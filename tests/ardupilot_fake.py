@@ -53,8 +53,12 @@ STREAM_GROUPS = {m.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
 _ID_NAME = {getattr(m, f"MAVLINK_MSG_ID_{n}"): n for n in STREAMABLE}
 
 
+WAIT_SLACK = 3.0  # shared CI machines: a wait that is met returns at once, one that is not fails 3x later
+
+
 def wait_for(pred, timeout_s: float = 5.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
+    """Poll ``pred`` until true; AssertionError after ``timeout_s`` x ``WAIT_SLACK`` (the fake runs in real time)."""
+    deadline = time.monotonic() + timeout_s * WAIT_SLACK
     while not pred():
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out waiting for {what}")
