@@ -32,6 +32,7 @@ import numpy as np
 from skyscout.config import Settings
 from skyscout.errors import AutopilotError, InputError
 from skyscout.fusion.kalman import FusedState
+from skyscout.geometry import wrap_angle
 from skyscout.messages import GroundTruth, ImuSample, Message, RangeSample, RgbdFrame
 from skyscout.runs import RunFolder, tum_line
 
@@ -75,7 +76,7 @@ def extrapolate(state: FusedState, t: float) -> FusedState:
     p = state.position_m * F[0] + state.velocity_m_s * F[1] + state.acceleration_m_s2 * F[2]
     v = state.velocity_m_s + state.acceleration_m_s2 * dt
     e = state.euler_rad + state.euler_rate_rad_s * dt + state.euler_accel_rad_s2 * F[2]
-    e = (e + math.pi) % (2 * math.pi) - math.pi
+    e = np.asarray(wrap_angle(e))
     r = state.euler_rate_rad_s + state.euler_accel_rad_s2 * dt
     return dataclasses.replace(state, t=t, position_m=p, velocity_m_s=v, euler_rad=e, euler_rate_rad_s=r)
 
