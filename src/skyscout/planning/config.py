@@ -35,10 +35,10 @@ class VffConfig(_Block):
     safety_radius_m: float = Field(0.5, gt=0.0)  # r_s, eq. 14: the nearest-voxel term is 1 here
     vehicle_radius_m: float = Field(0.35, gt=0.0)  # the body's radius (r_v, docs/planning.md "Doorways")
     # hard limit: a waypoint never comes closer to a voxel centre than this: the reactive stop's path corridor
-    # (planning.stop.half_width_path_m, 0.40, measured to depth points on surfaces) plus half a 5 cm voxel. At
-    # r_v the VFF pushed its waypoint 0.35-0.40 m from a wall (repelled by a table top on the other side) and
-    # the stop fired on the path it was given; at 0.40 the 1.0 m doors still stopped it (docs/planning.md)
-    waypoint_clearance_m: float = Field(0.425, gt=0.0)
+    # (planning.stop.half_width_path_m, 0.40). At r_v the VFF pushed its waypoint 0.35-0.40 m from a wall
+    # (repelled by a table top on the other side) and the stop fired on the path it was given. 0.425 (the
+    # corridor plus half a voxel) explored fewer 1.0 m doors (3 / 5 against 5 / 5; docs/planning.md)
+    waypoint_clearance_m: float = Field(0.40, gt=0.0)
     # 2.5-D (§4.4): 0 keeps the forces horizontal (the vehicle holds its height), 1 = full 3-D
     vertical_weight: float = Field(1.0, ge=0.0, le=1.0)
     # repulsion is scaled by min(1, |g - p| / goal_relief_m) so goals near walls stay reachable
