@@ -8,6 +8,8 @@ extrinsics and a depth-units option, and a few frames with a depth ramp and a co
 from __future__ import annotations
 
 import gc
+import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -112,6 +114,20 @@ def _settings(*overrides: str) -> Settings:
     return load_settings(overrides=["hardware.realsense.frame_timeout_s=2.0", *overrides])
 
 
+def _read(read: Callable[[], list]) -> list:
+    """``read()`` again (up to 3 times) while it gives fewer than ``N`` frames: librealsense's non-real-time
+    playback now and then delivers none or loses the last pair when the other test worker loads the machine
+    (2 of 3 fresh-clone CI runs here, never alone); what is checked is what skyscout makes of the frames."""
+    frames = read()
+    for attempt in (2, 3):
+        if len(frames) == N:
+            break
+        logging.getLogger(__name__).warning("RealSense playback gave %d of %d frames: reading again (%d)",
+                                            len(frames), N, attempt)
+        frames = read()
+    return frames
+
+
 def _check(frames: list, rec: Recording, aligned: bool) -> None:
     assert len(frames) == N
     ts = np.array([f.t for f in frames])
@@ -141,43 +157,57 @@ def _check(frames: list, rec: Recording, aligned: bool) -> None:
 
 def test_recording_reads_back_frames_depth_colour_intrinsics_and_time(recordings: dict[str, Recording]) -> None:
     rec = recordings["rgb8"]
-    cam = RealsenseCamera(_settings().hardware.realsense, rec.path, max_depth_m=None)
-    try:
-        assert cam.align is None  # identical geometry: depth already on the colour grid
-        assert cam.depth_scale_m == pytest.approx(DEPTH_UNITS, rel=1e-6)
-        assert cam.intrinsics == K
-        frames = list(cam.frames())
-    finally:
-        cam.close()
-    _check(frames, rec, aligned=False)
-    assert cam.frames_read == N
+
+    def read() -> list:
+        cam = RealsenseCamera(_settings().hardware.realsense, rec.path, max_depth_m=None)
+        try:
+            assert cam.align is None  # identical geometry: depth already on the colour grid
+            assert cam.depth_scale_m == pytest.approx(DEPTH_UNITS, rel=1e-6)
+            assert cam.intrinsics == K
+            frames = list(cam.frames())
+        finally:
+            cam.close()
+        assert cam.frames_read == len(frames)
+        return frames
+
+    _check(_read(read), rec, aligned=False)
 
 
 def test_bgr_recording_through_forced_alignment(recordings: dict[str, Recording]) -> None:
     rec = recordings["bgr8"]
-    cam = RealsenseCamera(_settings().hardware.realsense, rec.path, max_depth_m=None, align=True)
-    try:
-        assert cam.align is not None
-        frames = list(cam.frames())
-    finally:
-        cam.close()
-    _check(frames, rec, aligned=True)  # colour comes back RGB although recorded BGR
+
+    def read() -> list:
+        cam = RealsenseCamera(_settings().hardware.realsense, rec.path, max_depth_m=None, align=True)
+        try:
+            assert cam.align is not None
+            return list(cam.frames())
+        finally:
+            cam.close()
+
+    _check(_read(read), rec, aligned=True)  # colour comes back RGB although recorded BGR
 
 
 def test_open_frames_registry_and_max_depth(recordings: dict[str, Recording]) -> None:
     rec = recordings["rgb8"]
     settings = _settings("sim.camera.max_depth_m=1.0")
-    source = open_frames(f"realsense:{rec.path}", settings)
-    assert isinstance(source, RealsenseFrames)
-    got: list = []
-    source.run(lambda frame, T: got.append((frame, T)) is None)
-    assert all(T is None for _, T in got)
-    frames = [f for f, _ in got]
+    sources: list = []
+
+    def read() -> list:
+        source = open_frames(f"realsense:{rec.path}", settings)
+        assert isinstance(source, RealsenseFrames)
+        sources.append(source)
+        got: list = []
+        source.run(lambda frame, T: got.append((frame, T)) is None)
+        assert all(T is None for _, T in got)
+        return [f for f, _ in got]
+
+    frames = _read(read)
     assert len(frames) == N
     for f, raw in zip(frames, rec.depth_raw, strict=True):
         expected = raw.astype(np.float32) * np.float32(DEPTH_UNITS)
         expected[expected > 1.0] = 0.0  # beyond max_depth_m is invalid
         np.testing.assert_allclose(f.depth_m, expected, rtol=1e-6, atol=0)
+    source = sources[-1]
     assert source.describe() == {"kind": "realsense", "source": f"realsense:{rec.path}", "frames": N}
     gt_t, gt_T = source.groundtruth()
     assert gt_t.shape == (0,) and gt_T.shape == (0, 4, 4)
