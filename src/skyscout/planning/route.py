@@ -62,7 +62,8 @@ def cell_clearance(grid: OccupancyGrid2D) -> np.ndarray:
     return best * grid.resolution_m
 
 
-def _open_cells(grid: OccupancyGrid2D, clearance_m: float, erosion_m: float = 0.0) -> np.ndarray:
+def _open_cells(grid: OccupancyGrid2D, clearance_m: float, erosion_m: float = 0.0,
+                clearance: np.ndarray | None = None) -> np.ndarray:
     """(H, W) bool: FREE cells with a point farther than ``clearance_m`` from every obstacle.
 
     An OCCUPIED cell is taken to reach to its edge: a cell is open when ``cell_clearance`` exceeds
@@ -72,7 +73,9 @@ def _open_cells(grid: OccupancyGrid2D, clearance_m: float, erosion_m: float = 0.
     n free cells, erosion 0 opens it when n x cell > 2 x clearance_m.
     """
     res = grid.resolution_m
-    return (grid.data == CellState.FREE) & (cell_clearance(grid) > clearance_m + (res - erosion_m) / 2)
+    if clearance is None:  # ``cell_clearance(grid)``, given when the caller asks for two clearances
+        clearance = cell_clearance(grid)
+    return (grid.data == CellState.FREE) & (clearance > clearance_m + (res - erosion_m) / 2)
 
 
 def _snap_radius(clearance_m: float, resolution_m: float) -> int:
@@ -164,11 +167,12 @@ def grid_route(grid: OccupancyGrid2D, start_xy_m: np.ndarray, goal_xy_m: np.ndar
     of the one before through cells of the clearance the route keeps there (``_in_sight``).
     """
     res = grid.resolution_m
-    open_ = _open_cells(grid, clearance_m, erosion_m)
+    clearance = cell_clearance(grid)  # one distance transform for both clearances
+    open_ = _open_cells(grid, clearance_m, erosion_m, clearance)
     level = open_.astype(np.int8)  # 1: the least clearance, 2: the preferred one
     cost = open_.astype(np.int32)
     if preferred_clearance_m is not None and preferred_clearance_m > clearance_m:
-        wide = _open_cells(grid, preferred_clearance_m, erosion_m)
+        wide = _open_cells(grid, preferred_clearance_m, erosion_m, clearance)
         level[wide] = 2
         cost[open_ & ~wide] = max(1, int(narrow_cost))
     radius = _snap_radius(clearance_m, res)
