@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.ndimage import distance_transform_edt
 
-from skyscout.config import MissionConfig
 from skyscout.metrics.maps import ground_truth_grid
+from skyscout.planning.config import RouteConfig
 from skyscout.planning.route import RouteCheck, grid_route
 from skyscout.sim.groundtruth import occupancy_grid
 from skyscout.sim.scene import builtin_scenes, load_scene, scene_to_mjcf
@@ -48,7 +48,7 @@ def test_a_doorway_is_passable_exactly_when_it_leaves_the_minimum_clearance(name
     width, doors, targets = LAYOUTS[name]
     scene = load_scene(name)
     grid = ground_truth_grid(occupancy_grid(scene, 1.0))
-    c_min = MissionConfig().route_min_clearance_m
+    c_min = RouteConfig().min_clearance_m
     start = np.array([scene.spawn.x, scene.spawn.y])
     edt = distance_transform_edt(grid.data != CellState.OCCUPIED) * grid.resolution_m
     for door in doors:  # the clearance in the middle of the door: its half width, +- a cell

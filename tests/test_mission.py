@@ -12,11 +12,17 @@ import pytest
 import yaml
 from scipy.ndimage import distance_transform_edt
 
-from skyscout.config import MissionConfig
+from skyscout.autopilot.base import AutopilotState, FlightMode
+from skyscout.config import MissionConfig, Settings
 from skyscout.errors import InputError
+from skyscout.explore.frontiers import FrontierResult
 from skyscout.geometry import R_BODY_OPTICAL, make_T
+from skyscout.messages import PoseEstimate
 from skyscout.metrics.maps import align_grid
+from skyscout.planning.config import RouteConfig
 from skyscout.planning.route import RouteCheck, grid_route
+from skyscout.planning.safety import ReactiveStop
+from skyscout.planning.vff import VffStatus, VffStep
 from skyscout.report.rerun_log import RERUN_AVAILABLE
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.slam.mapping import CellState, OccupancyGrid2D, load_map_server
@@ -198,8 +204,8 @@ def _door_grid(door_cells: int) -> OccupancyGrid2D:
 
 def test_the_nearest_routable_cell_to_a_frontier_behind_a_narrow_door_is_in_front_of_it() -> None:
     grid = _door_grid(17)  # 0.85 m as mapped: no route through it, as the mission checks
-    config = MissionConfig()
-    check = RouteCheck(grid, np.array([1.0, 2.0]), config.route_min_clearance_m, config.grid_erosion_m)
+    route = RouteConfig()
+    check = RouteCheck(grid, np.array([1.0, 2.0]), route.min_clearance_m, route.grid_erosion_m)
     behind = np.array([3.15, 2.0])
     assert not check.check(behind)
     spot = check.nearest_reached(behind, 2.0)
@@ -228,9 +234,9 @@ def test_the_mission_route_check_passes_a_door_exactly_as_wide_as_its_rule(n: in
     # 0.45 m clearance: a true 1.0 m door maps 19-20 free cells (erosion 0 passes it, 0.9 m = 18 does not);
     # the mission's map erodes a door's jambs by up to one cell, so it passes 18 mapped cells and not 17
     grid = _door_grid(n)
-    check = RouteCheck(grid, np.array([1.0, 2.0]), MissionConfig().route_min_clearance_m, erosion_m)
+    check = RouteCheck(grid, np.array([1.0, 2.0]), RouteConfig().min_clearance_m, erosion_m)
     assert check.check(np.array([3.15, 2.0])) is passes
-    route = grid_route(grid, np.array([1.0, 2.0]), np.array([3.15, 2.0]), MissionConfig().route_min_clearance_m,
+    route = grid_route(grid, np.array([1.0, 2.0]), np.array([3.15, 2.0]), RouteConfig().min_clearance_m,
                        erosion_m=erosion_m)
     assert (route is not None) is passes
 
@@ -352,12 +358,56 @@ def test_route_check_agrees_with_grid_route_on_open_closed_and_narrow_gaps() -> 
     assert not RouteCheck(grid, start, 0.35).check(np.array([50.0, 1.0]))  # off the grid
 
 
+class _FakeStack:
+    """A ``MissionStack`` (what the mission asks of the NavStack) with no map: every goal reachable, no
+    frontier, no route; a test passes what it needs instead (``plan``, ``is_reachable``, ...)."""
+
+    def __init__(self, *, plan: Callable[[np.ndarray, np.ndarray], VffStep] | None = None,
+                 is_reachable: Callable[[np.ndarray, float], bool] | None = None) -> None:
+        self.settings = Settings()
+        self.grid: OccupancyGrid2D | None = None
+        self.stop = ReactiveStop(self.settings.planning.stop)
+        self.last_vff: VffStep | None = None
+        self.paths: list[np.ndarray | None] = []
+        self._plan, self._is_reachable = plan, is_reachable
+
+    def update_map(self) -> OccupancyGrid2D | None:
+        return self.grid
+
+    def detect_frontiers(self, position_m: np.ndarray) -> FrontierResult | None:
+        return None
+
+    def is_reachable(self, goal_xy_m: np.ndarray, z_m: float) -> bool:
+        return True if self._is_reachable is None else self._is_reachable(goal_xy_m, z_m)
+
+    def plan(self, position_m: np.ndarray, goal_m: np.ndarray) -> VffStep:
+        assert self._plan is not None, "this test does not plan"
+        self.last_vff = self._plan(position_m, goal_m)
+        return self.last_vff
+
+    def route(self, start_xy_m: np.ndarray, goal_xy_m: np.ndarray) -> np.ndarray | None:
+        return None
+
+    def route_check(self, start_xy_m: np.ndarray) -> RouteCheck | None:
+        return None
+
+    def set_motion_path(self, path_world_m: np.ndarray | None) -> None:
+        self.paths.append(path_world_m)
+
+
+def _vff_step(waypoint_m: np.ndarray, yaw_rad: float = 0.0) -> VffStep:
+    return VffStep(np.asarray(waypoint_m, float), yaw_rad, VffStatus.MOVING, np.zeros(3), 0.5, math.inf, 1.0,
+                   False)
+
+
 class _FakeAutopilot:
-    """Records commands; never reaches a target (the mission stays where the loss happens)."""
+    """An ``Autopilot`` that records commands and never reaches a target (the mission stays where the loss
+    happens); ``yaw_rad`` is the heading it reports."""
 
     def __init__(self) -> None:
         self.calls: list[tuple] = []
         self.armed = False
+        self.yaw_rad = 0.0
 
     def arm(self) -> None:
         self.armed = True
@@ -371,26 +421,25 @@ class _FakeAutopilot:
     def land(self) -> None:
         self.calls.append(("land",))
 
-    def at_target(self) -> bool:
+    def send_vision_pose(self, pose: PoseEstimate) -> None:
+        self.calls.append(("vision", pose.t))
+
+    def at_target(self, radius_m: float | None = None) -> bool:
         return False
 
-    def state(self):
-        from types import SimpleNamespace
-
-        return SimpleNamespace(armed=self.armed, yaw_rad=0.0)
+    def state(self) -> AutopilotState:
+        mode = FlightMode.GUIDED if self.armed else FlightMode.DISARMED
+        return AutopilotState(0.0, mode, self.armed, np.zeros(3), np.zeros(3), self.yaw_rad)
 
 
 def _fly_loss(policy: str, lost_s: float, lost=None, duration_s: float | None = None
               ) -> tuple[object, _FakeAutopilot]:
     """100 Hz mission steps: 2 s tracked, ``lost_s`` of odometry loss, 2 s tracked again (or ``lost(t)``)."""
-    from types import SimpleNamespace
-
-    from skyscout.config import MissionConfig, Settings
     from skyscout.mission import Mission
 
     cfg = MissionConfig(on_odometry_loss=policy, max_lost_s=1.0)
     ap = _FakeAutopilot()
-    mission = Mission(SimpleNamespace(settings=Settings()), ap, cfg, np.array([1.0, 2.0, 1.0]), 0.0)
+    mission = Mission(_FakeStack(), ap, cfg, np.array([1.0, 2.0, 1.0]), 0.0)
     lost = lost or (lambda t: 2.0 <= t < 2.0 + lost_s)
     for k in range(int(100 * (duration_s or 4.0 + lost_s))):
         t = 0.01 * k
@@ -447,22 +496,19 @@ def test_a_burst_of_short_losses_is_one_long_loss() -> None:
 def test_a_reactive_stop_counts_only_when_the_waypoint_is_within_45_deg_of_the_camera_axis() -> None:
     """A wall in the camera's corridor matters only if the vehicle is going there: not while it turns in
     place or slides sideways past it (the stop is released instead of holding the vehicle again and again)."""
-    from types import SimpleNamespace
-
-    from skyscout.config import MissionConfig, Settings
     from skyscout.mission import Mission
 
-    stack = SimpleNamespace(settings=Settings(), last_vff=None)
+    stack = _FakeStack()
     home = np.array([0.0, 0.0, 1.0])
-    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), home, 0.0)  # type: ignore[arg-type]
+    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), home, 0.0)
     p = np.array([1.0, 1.0, 1.0])
     assert mission._heading_towards_view(p, 0.0)  # no waypoint yet: be safe, count it
     for bearing_deg, yaw_deg, ahead in [(0, 0, True), (40, 0, True), (-40, 0, True), (50, 0, False),
                                         (90, 0, False), (180, 0, False), (170, 175, True), (0, 180, False)]:
         b = math.radians(bearing_deg)
-        stack.last_vff = SimpleNamespace(waypoint_m=p + 0.4 * np.array([math.cos(b), math.sin(b), 0.0]))
+        stack.last_vff = _vff_step(p + 0.4 * np.array([math.cos(b), math.sin(b), 0.0]))
         assert mission._heading_towards_view(p, math.radians(yaw_deg)) is ahead, (bearing_deg, yaw_deg)
-    stack.last_vff = SimpleNamespace(waypoint_m=p + np.array([0.01, 0.0, 0.0]))  # holding: 1 cm is no motion
+    stack.last_vff = _vff_step(p + np.array([0.01, 0.0, 0.0]))  # holding: 1 cm is no motion
     assert not mission._heading_towards_view(p, 0.0)
 
 
@@ -470,30 +516,25 @@ def test_after_a_stop_the_vehicle_turns_to_face_its_new_route_before_moving() ->
     """Held after a stop with the camera on the obstacle, the next route goes off to the side: the vehicle
     turns in place at the hold point until it faces the route (within turn_first_deg), then the VFF moves it;
     a turn never lasts beyond turn_max_s."""
-    from types import SimpleNamespace
-
-    from skyscout.config import MissionConfig, Settings
     from skyscout.mission import Mission
 
     planned = []
 
-    def plan(p, goal):
+    def plan(p: np.ndarray, goal: np.ndarray) -> VffStep:
         planned.append(goal)
-        return SimpleNamespace(waypoint_m=p + np.array([0.5, 0.0, 0.0]), yaw_rad=0.0,
-                               status=SimpleNamespace(value="moving"))
+        return _vff_step(p + np.array([0.5, 0.0, 0.0]))
 
-    paths = []
-    stack = SimpleNamespace(settings=Settings(), last_vff=None, plan=plan, set_motion_path=paths.append)
+    stack = _FakeStack(plan=plan)
+    paths = stack.paths
     ap = _FakeAutopilot()
-    yaw = {"now": math.radians(-90.0)}  # facing the obstacle to the south; the route goes east
-    ap.state = lambda: SimpleNamespace(armed=True, yaw_rad=yaw["now"])
+    ap.armed, ap.yaw_rad = True, math.radians(-90.0)  # facing the obstacle to the south; the route goes east
     cfg = MissionConfig()
-    mission = Mission(stack, ap, cfg, np.array([0.0, 0.0, 1.0]), 0.0)  # type: ignore[arg-type]
+    mission = Mission(stack, ap, cfg, np.array([0.0, 0.0, 1.0]), 0.0)
     p = np.array([1.0, 1.0, 1.0])
     mission._goal = np.array([4.0, 1.0, 1.0])
     mission._turn_at, mission._turn_until = p.copy(), 10.0 + cfg.turn_max_s  # as the end of a hold sets
     for k, deg in enumerate([-90.0, -45.0, -25.0, -15.0]):
-        yaw["now"] = math.radians(deg)
+        ap.yaw_rad = math.radians(deg)
         mission._drive(10.0 + 0.1 * k, p + [0.01 * k, 0.0, 0.0])  # drifting a little while it turns
     turns = [c for c in ap.calls if c[0] == "goto"]
     assert turns[:3] == [("goto", (1.0, 1.0, 1.0), 0.0)] * 3  # at the hold point, yaw towards the goal (east)
@@ -503,7 +544,7 @@ def test_after_a_stop_the_vehicle_turns_to_face_its_new_route_before_moving() ->
     np.testing.assert_allclose(paths[3][[0, -1]], [[1.03, 1.0, 1.0], [3.03, 1.0, 1.0]], atol=1e-9)
     assert mission._turn_at is None
     ap.calls.clear()
-    yaw["now"] = math.radians(180.0)  # a turn the autopilot never completes ends after turn_max_s
+    ap.yaw_rad = math.radians(180.0)  # a turn the autopilot never completes ends after turn_max_s
     mission._turn_at, mission._turn_until = p.copy(), 20.0 + cfg.turn_max_s
     mission._drive(20.0, p)
     mission._drive(20.0 + cfg.turn_max_s, p)
@@ -514,9 +555,6 @@ def test_a_goal_found_in_an_obstacle_on_the_way_is_dropped_for_good() -> None:
     """§4.5 on the map seen on the way: a goal that passed the occupied-voxel check when chosen (a table top
     at flight height, seen edge-on) fails it at a later replan once voxels appear there; it is marked
     unreachable (never chosen again) and another goal is selected. A goal that stays clear is kept."""
-    from types import SimpleNamespace
-
-    from skyscout.config import MissionConfig, Settings
     from skyscout.mission import Mission, Phase
 
     occupied = {"goal": False}
@@ -526,10 +564,9 @@ def test_a_goal_found_in_an_obstacle_on_the_way_is_dropped_for_good() -> None:
         asked.append((round(float(xy[0]), 3), round(float(xy[1]), 3), z))
         return not occupied["goal"]
 
-    stack = SimpleNamespace(settings=Settings(), last_vff=None, update_map=lambda: None, is_reachable=is_reachable,
-                            detect_frontiers=lambda p: None, stop=SimpleNamespace(latched=False), grid=None)
+    stack = _FakeStack(is_reachable=is_reachable)
     events: list[tuple] = []
-    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), np.array([0.0, 0.0, 1.0]), 0.0,  # type: ignore[arg-type]
+    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), np.array([0.0, 0.0, 1.0]), 0.0,
                       on_event=lambda t, kind, **kw: events.append((kind, kw)))
     mission.phase = Phase.EXPLORE
     mission._plan_route = lambda p: True  # type: ignore[method-assign]
@@ -553,14 +590,10 @@ def test_the_end_of_a_route_to_a_moved_goal_counts_as_reaching_it() -> None:
     top at flight height) to the nearest open cell, up to twice the clearance away; the route never leads
     beyond it. Arriving there is reaching the goal: the vehicle does not hover there until a timeout. Short
     of the route's end, or with the route ending at the goal itself, only the goal's own radius counts."""
-    from types import SimpleNamespace
-
-    from skyscout.config import MissionConfig, Settings
     from skyscout.mission import Mission
 
-    stack = SimpleNamespace(settings=Settings(), last_vff=None)
     cfg = MissionConfig()
-    mission = Mission(stack, _FakeAutopilot(), cfg, np.array([0.0, 0.0, 1.0]), 0.0)  # type: ignore[arg-type]
+    mission = Mission(_FakeStack(), _FakeAutopilot(), cfg, np.array([0.0, 0.0, 1.0]), 0.0)
     mission._goal = np.array([5.125, 3.775, 1.0])
     mission._route = np.array([[6.0, 4.6], [5.4, 4.5], [4.775, 4.375]])  # ends 0.695 m from the goal
     assert mission._reached(np.array([4.8, 4.4, 1.0]))  # at the route's end
@@ -580,15 +613,14 @@ def test_frontiers_left_at_the_end_say_which_were_abandoned_and_which_are_unreac
     unreachable by the §4.5 check; the mission's verdict is then "not complete" only because of the first."""
     from types import SimpleNamespace
 
-    from skyscout.config import MissionConfig, Settings
     from skyscout.mission import Mission
 
     from test_selection import line_frontier
 
     abandoned, no_route, blocked = line_frontier(3.0, 1.0, 2.0), line_frontier(8.0, 1.0, 2.0), line_frontier(
         5.0, 4.0, 5.0)
-    stack = SimpleNamespace(settings=Settings(), is_reachable=lambda g, z: not (g[0] > 4.5 and g[1] > 3.5))
-    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), np.array([0.0, 0.0, 1.0]), 0.0)  # type: ignore
+    stack = _FakeStack(is_reachable=lambda g, z: not (g[0] > 4.5 and g[1] > 3.5))
+    mission = Mission(stack, _FakeAutopilot(), MissionConfig(), np.array([0.0, 0.0, 1.0]), 0.0)
     goal = np.array([*mission.selector.goal_of(abandoned), 1.0])
     for k in range(mission.selector.config.max_attempts):
         mission._goal = goal.copy()

@@ -70,19 +70,6 @@ class MissionConfig(_Block):
     goal_reached_m: float = Field(0.5, gt=0.0)
     goal_timeout_s: float = Field(40.0, gt=0.0)  # a goal not reached in this time is marked unreachable
     home_tolerance_m: float = Field(0.3, gt=0.0)
-    route_clearance_m: float = Field(0.55, gt=0.0)  # preferred clearance of routes (> the stop corridor)
-    # the least clearance a route may keep (a doorway): more than this to every obstacle, a gap passing when
-    # wider than twice it, 0.9 m (planning.vff.vehicle_radius_m 0.35 + 0.10 m): on the true geometry 1.0 m doors
-    # pass, 0.9 m ones do not. A frontier with no such route is first looked at from the nearest routable
-    # cell (closer_look_m), then reported unreachable (docs/planning.md "Doorways")
-    route_min_clearance_m: float = Field(0.45, gt=0.0)
-    # the planner's grid narrows a gap by about a cell (depth noise and pose error spill jamb points into its
-    # edge cells: tests/test_projected_grid.py); routes on it give that back (a mapped 1.0 m door is 18-19 cells,
-    # a 0.9 m one 16-17; an 18-cell gap passes, a 17-cell one does not)
-    grid_erosion_m: float = Field(0.05, ge=0.0)
-    # a route cell with less than route_clearance_m costs this many steps: routes keep the preferred clearance
-    # except where the map has no room (one door on the way no longer brings the whole route to the minimum)
-    route_narrow_cost: int = Field(4, ge=1)
     closer_look_m: float = Field(2.0, ge=0.0)  # how far from such a frontier's goal the look may be (0: off)
     stop_hold_s: float = Field(1.0, ge=0.0)  # after a reactive stop: hold this long, then a new route
     stops_per_goal: int = Field(3, ge=1)  # reactive stops on the way to one goal before it is given up

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +18,7 @@ from skyscout.autopilot.base import AutopilotEvent, FlightMode
 from skyscout.autopilot.sim import SimAutopilot
 from skyscout.config import Settings
 from skyscout.errors import InputError
+from skyscout.loop import SensorStep
 from skyscout.messages import GroundTruth, ImuSample, Message, PoseEstimate, RgbdFrame
 from skyscout.runs import RunFolder
 from skyscout.sim.scene import Scene
@@ -122,17 +123,31 @@ class SimFlight:
         return self.sim.t
 
     def step(self) -> StepOutput:
+        """One physics step: ``sense``, the onboard stack's look at the sensors (``before_vision``), ``actuate``."""
+        msgs, gt = self.sense()
+        if self._before_vision is not None and msgs:
+            self._before_vision(msgs, gt)
+        return self.actuate(msgs, gt)
+
+    def sense(self) -> tuple[list[Message], GroundTruth | None]:
+        """Physics with the motor commands of the last IMU sample: the sensor messages due, and ground truth on
+        vision, recording and camera steps (None on the others; ``sim.ground_truth()`` gives it any time)."""
         sim, ap = self.sim, self.autopilot
-        msgs = sim.step(ap.motors_n)  # physics with the motor commands of the last IMU sample
+        msgs = sim.step(ap.motors_n)
         k = sim.step_index
         gt = sim.ground_truth() if (k % self._vision_every == 0 or k % self._record_every == 0) else None
-        if self._before_vision is not None and msgs:
-            if gt is None and any(isinstance(m, RgbdFrame) for m in msgs):
-                gt = sim.ground_truth()
-            self._before_vision(msgs, gt)
+        if gt is None and any(isinstance(m, RgbdFrame) for m in msgs):
+            gt = sim.ground_truth()  # a frame's pose: the take-off pose, or the groundtruth estimator's
+        return msgs, gt
+
+    def actuate(self, msgs: list[Message], gt: GroundTruth | None) -> StepOutput:
+        """After the onboard stack saw ``msgs``: the vision pose on vision steps (``vision``; None when lost is
+        never sent), the IMU into the flight controller, the logs and the events of this step."""
+        sim, ap = self.sim, self.autopilot
+        k = sim.step_index
         pose = None
         if k % self._vision_every == 0:
-            assert gt is not None  # taken above on every vision step
+            assert gt is not None  # taken by sense() on every vision step
             pose = self._vision(gt)  # the stack's pose (None when lost: never sent)
             if pose is not None:
                 ap.send_vision_pose(pose)
@@ -140,7 +155,7 @@ class SimFlight:
             if isinstance(m, ImuSample):
                 ap.on_imu(m)  # the flight controller runs on its IMU
         if sim.step_index % self._record_every == 0:
-            assert gt is not None  # taken above on every recording step
+            assert gt is not None  # taken by sense() on every recording step
             self.trajectory.append([gt.t, *gt.T_world_body[:3, 3]])
             if ap.estimator.initialised:
                 self.estimate.append([gt.t, *ap.estimator.position_m])
@@ -244,3 +259,39 @@ def fly_waypoints(
     finally:
         flight.close()
     return flight.result(reached, len(wps), landed=phase == "land", max_hold_err=max_hold_err)
+
+
+class SimSource:
+    """The simulator as a ``SensorSource`` (skyscout.loop): one sensor step per physics step until
+    ``max_time_s``; it stops after a crash. Ground truth not computed for a step is computed on demand."""
+
+    def __init__(self, flight: SimFlight, max_time_s: float) -> None:
+        self.flight, self.max_time_s = flight, max_time_s
+        self._gt: GroundTruth | None = None
+
+    def __iter__(self) -> Iterator[SensorStep]:
+        flight = self.flight
+        while flight.t < self.max_time_s:
+            msgs, self._gt = flight.sense()
+            yield SensorStep(flight.t, flight.sim.step_index, tuple(msgs), self._gt)
+
+    def truth(self) -> GroundTruth:
+        if self._gt is None or self._gt.t != self.flight.t:
+            self._gt = self.flight.sim.ground_truth()
+        return self._gt
+
+    @property
+    def stopped(self) -> str | None:
+        crash = self.flight.sim.crash
+        return None if crash is None else f"crash: {crash.reason}"
+
+
+class SimVisionLink:
+    """The simulated flight controller's side of a step (``SimFlight.actuate``): the vision pose on vision
+    steps (from the flight's ``vision`` source), then the step's IMU into its estimator and control."""
+
+    def __init__(self, flight: SimFlight) -> None:
+        self.flight = flight
+
+    def send(self, step: SensorStep, stack: object) -> None:
+        self.flight.actuate(list(step.messages), step.groundtruth)

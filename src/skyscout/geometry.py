@@ -90,6 +90,11 @@ def matrix_to_euler(R: np.ndarray) -> np.ndarray:
     return np.stack([roll, pitch, yaw], axis=-1)
 
 
+def yaw_of(T_world_body: np.ndarray) -> float:
+    """The heading (rad, ENU, from +x towards +y) of a (4, 4) pose or (3, 3) rotation: atan2(R[1,0], R[0,0])."""
+    return math.atan2(float(T_world_body[1, 0]), float(T_world_body[0, 0]))
+
+
 def quat_wxyz_to_euler(quat_wxyz: np.ndarray) -> np.ndarray:
     """(..., 4) -> (..., 3) roll, pitch, yaw; the closed forms of §4.3 eqs. 6-8."""
     q = np.asarray(quat_wxyz, dtype=np.float64)

@@ -21,13 +21,11 @@ from skyscout.autopilot.base import Autopilot
 from skyscout.config import MissionConfig
 from skyscout.explore.selection import FrontierSelector, Outcome
 from skyscout.geometry import wrap_angle
-from skyscout.planning.route import RouteCheck, grid_route
 
 if TYPE_CHECKING:
-    from contextlib import AbstractContextManager
-
     from skyscout.config import Settings
     from skyscout.explore.frontiers import FrontierResult
+    from skyscout.planning.route import RouteCheck
     from skyscout.planning.safety import ReactiveStop
     from skyscout.planning.vff import VffStep
     from skyscout.slam.mapping import OccupancyGrid2D
@@ -53,11 +51,14 @@ class MissionStack(Protocol):
     def plan(self, position_m: np.ndarray, goal_m: np.ndarray) -> VffStep:
         """§4.5 eqs. 12-15: the VFF's next waypoint towards ``goal_m``."""
 
+    def route(self, start_xy_m: np.ndarray, goal_xy_m: np.ndarray) -> np.ndarray | None:
+        """(K, 2) sub-goals through known free space to ``goal_xy_m``; None without a grid or a route."""
+
+    def route_check(self, start_xy_m: np.ndarray) -> RouteCheck | None:
+        """Which goals a route with the least clearance reaches from ``start_xy_m``; None without a grid."""
+
     def set_motion_path(self, path_world_m: np.ndarray | None) -> None:
         """(K, 3) world path the vehicle is about to fly (the reactive stop's corridor), or None."""
-
-    def timed(self, block: str) -> AbstractContextManager[None]:
-        """Time a block call under ``block`` in the stack's timings."""
 
 log = logging.getLogger(__name__)
 
@@ -277,12 +278,11 @@ class Mission:
         z = self.config.takeoff_altitude_m
         routes: list[RouteCheck] = []
 
-        def route_check() -> RouteCheck:  # the same open cells as _plan_route's fallback clearance, built once
+        def route_check() -> RouteCheck:  # the open cells of the route's least clearance, built once
             if not routes:
-                with self.stack.timed("route"):
-                    assert self.stack.grid is not None  # update_map ran before the selection
-                    routes.append(RouteCheck(self.stack.grid, position_m[:2], self.config.route_min_clearance_m,
-                                             self.config.grid_erosion_m))
+                check = self.stack.route_check(position_m[:2])
+                assert check is not None  # update_map ran before the selection: there is a grid
+                routes.append(check)
             return routes[0]
 
         def has_route(goal_xy: np.ndarray) -> bool:
@@ -375,6 +375,7 @@ class Mission:
         sel, out = self.selector, []
         z = self.config.takeoff_altitude_m
         r = self.stack.settings.explore.unreachable_radius_m
+        c_min = self.stack.settings.planning.route.min_clearance_m
         for f in fr.frontiers:  # type: ignore[attr-defined]
             goal = sel.goal_of(f)
             if sel.is_chosen(f):
@@ -389,11 +390,10 @@ class Mission:
                     not self.stack.is_reachable(np.asarray(goal), z):
                 entry.update(status="unreachable", why="occupied voxels at the goal (§4.5 check)")
             elif has_route is not None and not any(has_route(p) for p in f.cells_xy_m()[::4]):
-                entry.update(status="unreachable",
-                             why=f"no route with {self.config.route_min_clearance_m:.3g} m clearance")
+                entry.update(status="unreachable", why=f"no route with {c_min:.3g} m clearance")
             elif self._looked_at_near(np.asarray(goal)):
                 # looked at from close by (_closer_look) and still with no route for the selector
-                entry.update(status="unreachable", why=f"no route with {self.config.route_min_clearance_m:.3g} m "
+                entry.update(status="unreachable", why=f"no route with {c_min:.3g} m "
                                                        "clearance after a closer look")
             else:
                 entry.update(status="reachable", why="a route comes near some of its cells; none was chosen")
@@ -402,16 +402,9 @@ class Mission:
 
     def _plan_route(self, position_m: np.ndarray) -> bool:
         """Sub-goals to the goal through known free space (``planning.route``); False when there is none."""
-        grid = self.stack.grid
-        if grid is None or self._goal is None:
+        if self.stack.grid is None or self._goal is None:
             return False
-        with self.stack.timed("route"):
-            # clear of the reactive-stop corridor where there is room, the least clearance only where there is
-            # not (a door: docs/planning.md "Doorways")
-            route = grid_route(grid, position_m[:2], self._goal[:2], self.config.route_min_clearance_m,
-                               erosion_m=self.config.grid_erosion_m,
-                               preferred_clearance_m=self.config.route_clearance_m,
-                               narrow_cost=self.config.route_narrow_cost)
+        route = self.stack.route(position_m[:2], self._goal[:2])
         if route is None:
             self.routes_failed += 1
             return False

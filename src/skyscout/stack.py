@@ -22,12 +22,14 @@ from typing import Literal
 import numpy as np
 
 from skyscout.config import Settings
+from skyscout.errors import InputError
 from skyscout.explore.frontiers import FrontierDetector, FrontierResult, NoFreeCell
 from skyscout.fusion.kalman import FusedState, FusionKalman
-from skyscout.geometry import T_body_camera, invert_T
+from skyscout.geometry import T_body_camera, invert_T, yaw_of
 from skyscout.height.estimator import HeightEstimate, HeightEstimator
 from skyscout.messages import ImuSample, PoseEstimate, RangeSample, RgbdFrame
 from skyscout.planning.reachability import ObstacleIndex, ReachabilityChecker
+from skyscout.planning.route import RouteCheck, grid_route
 from skyscout.planning.safety import ReactiveStop, StopDecision
 from skyscout.planning.vff import VffPlanner, VffStep
 from skyscout.slam.backend import SlamBackend
@@ -38,6 +40,15 @@ from skyscout.slam.pnp import rotation_deg
 log = logging.getLogger(__name__)
 
 Estimator = Literal["full", "groundtruth"]
+
+
+@dataclass(frozen=True)
+class PlanningPose:
+    """The pose the mission plans from: world ENU position (3,) and yaw (rad); position None before the
+    fusion starts."""
+
+    position_m: np.ndarray | None
+    yaw_rad: float
 
 
 @dataclass(frozen=True)
@@ -154,8 +165,9 @@ class NavStack:
         vision: PoseEstimate | None = None
         lost = False
         if self.slam is not None:
-            if self.slam.stats.frames == 0 and T_world_body_true is not None:
-                self.slam.start_at(T_world_body_true @ self.T_body_camera)  # the known take-off pose
+            if self.slam.stats.frames == 0:  # the known take-off pose; without one the world is the take-off pose
+                T_start = np.eye(4) if T_world_body_true is None else T_world_body_true
+                self.slam.start_at(T_start @ self.T_body_camera)
             with self.timed("slam"):
                 step = self.slam.update(frame)  # §4.1 odometry, memory, loop closure, graph, map
             if step.node_id is not None:
@@ -232,6 +244,19 @@ class NavStack:
             return None
         return self.fusion.predict(max(t, self.fusion.t))
 
+    def planning_pose(self, t: float, T_world_body_true: np.ndarray | None = None) -> PlanningPose:
+        """The pose the mission plans from at ``t``: the fused state carried forward (full estimator), or the
+        truth ``T_world_body_true`` (4, 4) in the groundtruth mode, where it is required."""
+        if self.estimator == "groundtruth":
+            if T_world_body_true is None:
+                raise InputError("the groundtruth estimator plans from the true pose: the source has none")
+            T = T_world_body_true
+            return PlanningPose(T[:3, 3].copy(), yaw_of(T))
+        fs = self.fused_state(t)
+        if fs is None:
+            return PlanningPose(None, 0.0)
+        return PlanningPose(np.array(fs.position_m), float(fs.euler_rad[2]))
+
     def pose_for_autopilot(self, t: float) -> PoseEstimate | None:
         """The fused pose for the autopilot's external-navigation input: None before the first pose and
         while the SLAM's latest frame is lost (never a pose the odometry did not give; the autopilot coasts
@@ -283,6 +308,26 @@ class NavStack:
     def is_reachable(self, goal_xy_m: np.ndarray, z_m: float) -> bool:
         with self.timed("reachability"):
             return self.reachability.is_reachable(np.array([goal_xy_m[0], goal_xy_m[1], z_m]))  # §4.5
+
+    def route(self, start_xy_m: np.ndarray, goal_xy_m: np.ndarray) -> np.ndarray | None:
+        """(K, 2) sub-goals from ``start_xy_m`` to ``goal_xy_m`` (world, m) through known free space on the
+        planner's grid: clear of the reactive-stop corridor where there is room, the least clearance only
+        where there is not (a door: docs/planning.md "Doorways"); None without a grid or a route."""
+        if self.grid is None:
+            return None
+        r = self.settings.planning.route
+        with self.timed("route"):
+            return grid_route(self.grid, start_xy_m, goal_xy_m, r.min_clearance_m, erosion_m=r.grid_erosion_m,
+                              preferred_clearance_m=r.clearance_m, narrow_cost=r.narrow_cost)
+
+    def route_check(self, start_xy_m: np.ndarray) -> RouteCheck | None:
+        """Which goals a route with the least clearance reaches from ``start_xy_m`` (one wavefront for many
+        questions, the same open cells as ``route``'s narrowest class); None without a grid."""
+        if self.grid is None:
+            return None
+        r = self.settings.planning.route
+        with self.timed("route"):
+            return RouteCheck(self.grid, start_xy_m, r.min_clearance_m, r.grid_erosion_m)
 
     def plan(self, position_m: np.ndarray, goal_m: np.ndarray) -> VffStep:
         with self.timed("vff"):

@@ -102,7 +102,7 @@ class ReactiveStopConfig(_Block):
     # "camera": the dissertation's corridor along the optical axis, half_width_m each side (docs/planning.md)
     corridor: Literal["path", "camera"] = "path"
     # the vehicle radius (planning.vff.vehicle_radius_m 0.35) + 0.05 m: below what routes keep on the planner's
-    # grid (mission.route_min_clearance_m 0.45 with grid_erosion_m 0.05: route cell centres >= 0.45 m from
+    # grid (route.min_clearance_m 0.45 with route.grid_erosion_m 0.05: route cell centres >= 0.45 m from
     # occupied cell centres, >= 0.425 m from their edges), so a wall the route keeps clear of is never inside it
     half_width_path_m: float = Field(0.40, gt=0.0)
 
@@ -113,12 +113,38 @@ class ReactiveStopConfig(_Block):
         return self
 
 
+class RouteConfig(_Block):
+    """Routes through known free space on the planner's 2-D grid (``planning.route``), the sub-goals the VFF
+    flies towards (docs/planning.md "Doorways")."""
+
+    clearance_m: float = Field(0.55, gt=0.0)  # preferred clearance of routes (> the stop corridor)
+    # the least clearance a route may keep (a doorway): more than this to every obstacle, a gap passing when
+    # wider than twice it, 0.9 m (vff.vehicle_radius_m 0.35 + 0.10 m): on the true geometry 1.0 m doors pass,
+    # 0.9 m ones do not. A frontier with no such route is first looked at from the nearest routable cell
+    # (mission.closer_look_m), then reported unreachable
+    min_clearance_m: float = Field(0.45, gt=0.0)
+    # the planner's grid narrows a gap by about a cell (depth noise and pose error spill jamb points into its
+    # edge cells: tests/test_projected_grid.py); routes on it give that back (a mapped 1.0 m door is 18-19 cells,
+    # a 0.9 m one 16-17; an 18-cell gap passes, a 17-cell one does not)
+    grid_erosion_m: float = Field(0.05, ge=0.0)
+    # a route cell with less than clearance_m costs this many steps: routes keep the preferred clearance
+    # except where the map has no room (one door on the way no longer brings the whole route to the minimum)
+    narrow_cost: int = Field(4, ge=1)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> RouteConfig:
+        if self.min_clearance_m > self.clearance_m:
+            raise ValueError(f"need min_clearance_m <= clearance_m, got {self.min_clearance_m}, {self.clearance_m}")
+        return self
+
+
 class PlanningConfig(_Block):
     """Local planning and safety (§4.5)."""
 
     reachability: ReachabilityConfig = ReachabilityConfig()
     vff: VffConfig = VffConfig()
     stop: ReactiveStopConfig = ReactiveStopConfig()
+    route: RouteConfig = RouteConfig()
 
     @model_validator(mode="after")
     def _agree(self) -> PlanningConfig:
@@ -126,4 +152,7 @@ class PlanningConfig(_Block):
         if self.vff.waypoint_clearance_m < self.stop.half_width_path_m:
             raise ValueError(f"vff.waypoint_clearance_m ({self.vff.waypoint_clearance_m}) must be >= "
                              f"stop.half_width_path_m ({self.stop.half_width_path_m})")
+        if self.route.min_clearance_m <= self.vff.vehicle_radius_m:  # a route must leave room for the body
+            raise ValueError(f"route.min_clearance_m ({self.route.min_clearance_m}) must be > "
+                             f"vff.vehicle_radius_m ({self.vff.vehicle_radius_m})")
         return self

@@ -14,7 +14,7 @@ Our default (``corridor = "path"``) lays the corridor along the path the vehicle
 polyline in the camera frame, given with the frame): a point is in it when its horizontal distance (in the
 camera's x-z plane) to the path is below ``half_width_path_m`` and its height (y) within ``half_height_m`` of
 the path's, and it stops the vehicle when the path reaches it within ``stop_distance_m`` of path length. A
-doorway the route leads through then holds no corridor point (the route keeps ``route_min_clearance_m`` from
+doorway the route leads through then holds no corridor point (the route keeps ``planning.route.min_clearance_m`` from
 every jamb, more than the half width), while anything on the path still stops the vehicle, also while it
 turns into the door and the camera still looks at the wall beside it. Without a path the camera corridor
 is used.

@@ -24,15 +24,16 @@ import numpy as np
 
 from skyscout.config import Settings
 from skyscout.errors import SceneError
-from skyscout.flight import SimFlight, groundtruth_vision
-from skyscout.geometry import matrix_to_euler
-from skyscout.messages import GroundTruth, Message, PoseEstimate, RgbdFrame
+from skyscout.flight import SimFlight, SimSource, SimVisionLink, groundtruth_vision
+from skyscout.geometry import matrix_to_euler, yaw_of
+from skyscout.loop import EverySteps, SensorStep, run_loop
+from skyscout.messages import GroundTruth, PoseEstimate, RgbdFrame
 from skyscout.metrics.mission_log import MissionLog, pose_rmse
 from skyscout.mission import Mission, Phase
 from skyscout.runs import RunFolder
 from skyscout.sim.groundtruth import distance_to_boxes, object_boxes, observable_surface_voxels, occupancy_grid
 from skyscout.sim.scene import Scene, load_scene
-from skyscout.stack import Estimator, NavStack
+from skyscout.stack import Estimator, FrameOutput, NavStack, PlanningPose
 
 log = logging.getLogger(__name__)
 
@@ -77,8 +78,45 @@ class _Progress:
             self._bar.stop()
 
 
-def _yaw(T: np.ndarray) -> float:
-    return float(math.atan2(T[1, 0], T[0, 0]))
+class _ExploreRecorder:
+    """What an explore run keeps while it flies: the mission log at 10 Hz (truth, the pose planned from, the
+    fusion's and the SLAM's), the height block's error, the 2-D coverage once a second, the progress line and
+    the optional rerun views."""
+
+    def __init__(self, source: SimSource, stack: NavStack, mission: Mission, settings: Settings, gt_slice: Any,
+                 max_time_s: float, rr: Any = None) -> None:
+        self.source, self.stack, self.mission, self.rr, self.gt_slice = source, stack, mission, rr, gt_slice
+        self.estimator = stack.estimator
+        self.log = MissionLog()
+        self.height_err: list[float] = []
+        self.progress = _Progress(max_time_s)
+        self.coverage: float | None = None
+        self._every = max(1, round(settings.sim.physics_rate_hz / 10.0))  # 10 Hz rows
+
+    def on_frame(self, step: SensorStep, frame: RgbdFrame, out: FrameOutput) -> None:
+        if self.rr is not None and step.groundtruth is not None:
+            self.rr.log_frame(frame.t, frame.rgb, frame.depth_m, step.groundtruth.T_world_body @
+                              self.stack.T_body_camera, frame.intrinsics)
+
+    def on_step(self, step: SensorStep, pose: PlanningPose | None) -> None:
+        k = step.index
+        if pose is None or k % self._every:
+            return
+        stack, mission = self.stack, self.mission
+        T_true = self.source.truth().T_world_body
+        self.log.append(**_record(step.t, T_true, pose, stack, self.estimator))
+        h = stack.last_height
+        if h is not None and abs(h.t - step.t) < 0.1 and mission.phase in (Phase.EXPLORE, Phase.RETURN):
+            self.height_err.append(h.height_m - T_true[2, 3])
+        if stack.grid is not None and k % (self._every * 10) == 0:
+            from skyscout.metrics.maps import align_grid
+
+            aligned = align_grid(stack.grid, self.gt_slice).data
+            inside = self.gt_slice.inside
+            self.coverage = float((aligned[inside] != -1).sum()) / max(int(inside.sum()), 1)
+        if self.rr is not None and k % (self._every * 10) == 0:
+            _log_rerun(self.rr, step.t, stack, mission, self.log, map_too=k % (self._every * 20) == 0)
+        self.progress.update(step.t, mission.phase.value, self.coverage)
 
 
 def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "full", use_height: bool = True,
@@ -104,76 +142,35 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
         from skyscout.report.rerun_log import open_rerun
 
         rr = open_rerun(rerun_path)
-    state = {"lost": False}
-
-    def on_messages(msgs: list[Message], gt: GroundTruth | None) -> None:
-        for m in msgs:
-            out = stack.on_message(m, None if gt is None else gt.T_world_body)
-            if out is not None and isinstance(m, RgbdFrame):  # only an RGB-D frame has an output
-                state["lost"] = out.lost
-                if rr is not None and gt is not None:
-                    rr.log_frame(m.t, m.rgb, m.depth_m, gt.T_world_body @ stack.T_body_camera, m.intrinsics)
 
     def vision(gt: GroundTruth) -> PoseEstimate | None:
         return stack.pose_for_autopilot(gt.t)
 
     flight = SimFlight(scene, settings, run=run, render=True,
-                       vision=groundtruth_vision if estimator == "groundtruth" else vision,
-                       before_vision=on_messages)
+                       vision=groundtruth_vision if estimator == "groundtruth" else vision)
     home = np.array([scene.spawn.x, scene.spawn.y, mc.takeoff_altitude_m])
     mission = Mission(stack, flight.autopilot, mc, home, math.radians(scene.spawn.yaw_deg), on_event=run.event)
     gt_slice = occupancy_grid(scene, mc.takeoff_altitude_m, settings.slam.mapping.resolution_m)
-    log_ = MissionLog()
-    height_err: list[float] = []
-    progress = _Progress(max_time_s)
-    coverage: float | None = None
+    source = SimSource(flight, max_time_s)
+    recorder = _ExploreRecorder(source, stack, mission, settings, gt_slice, max_time_s, rr)
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    every = max(1, round(settings.sim.physics_rate_hz / 100.0))  # the mission runs at 100 Hz
-    record_every = max(1, round(settings.sim.physics_rate_hz / 10.0))
-    try:
-        while flight.t < max_time_s and mission.phase != Phase.DONE:
-            out = flight.step()
-            if flight.sim.crash is not None:
-                break
-            k = flight.sim.step_index
-            if k % every:
-                continue
-            gt = flight.groundtruth(out)
-            if estimator == "groundtruth":
-                pos, yaw = gt.T_world_body[:3, 3].copy(), _yaw(gt.T_world_body)
-            elif (fs := stack.fused_state(flight.t)) is not None:
-                pos, yaw = np.array(fs.position_m), float(fs.euler_rad[2])
-            else:
-                pos, yaw = None, 0.0
-            mission.step(flight.t, pos, yaw, state["lost"])
-            if k % record_every == 0:
-                log_.append(**_record(flight.t, gt.T_world_body, pos, yaw, stack, estimator))
-                h = stack.last_height
-                if h is not None and abs(h.t - flight.t) < 0.1 and mission.phase in (Phase.EXPLORE, Phase.RETURN):
-                    height_err.append(h.height_m - gt.T_world_body[2, 3])
-                if stack.grid is not None and k % (record_every * 10) == 0:
-                    from skyscout.metrics.maps import align_grid
-
-                    aligned = align_grid(stack.grid, gt_slice).data
-                    inside = gt_slice.inside
-                    coverage = float((aligned[inside] != -1).sum()) / max(int(inside.sum()), 1)
-                if rr is not None and k % (record_every * 10) == 0:
-                    _log_rerun(rr, flight.t, stack, mission, log_, map_too=k % (record_every * 20) == 0)
-                progress.update(flight.t, mission.phase.value, coverage)
+    try:  # fly: the mission at 100 Hz of the physics steps
+        run_loop(source, stack, link=SimVisionLink(flight), mission=mission,
+                 schedule=EverySteps(max(1, round(settings.sim.physics_rate_hz / 100.0))), recorder=recorder)
     finally:
-        progress.close()
+        recorder.progress.close()
         flight.close()
         if rr is not None:
             rr.close()
     wall_s = time.perf_counter() - wall0
     cpu_s = time.process_time() - cpu0
-    final_map = stack.finish()
+    final_map = stack.finish()  # evaluate
     from skyscout.slam.mapping import project_grid
 
     grid = project_grid(final_map) if final_map.tree.size() > 0 else None  # one projection for metrics and files
-    metrics = _metrics(scene, settings, estimator, use_height, flight, mission, stack, final_map, grid, log_,
-                       height_err, wall_s, cpu_s)
-    _write_files(run, stack, mission, grid, final_map, log_, gt_slice)
+    metrics = _metrics(scene, settings, estimator, use_height, flight, mission, stack, final_map, grid, recorder.log,
+                       recorder.height_err, wall_s, cpu_s)
+    _write_files(run, stack, mission, grid, final_map, recorder.log, gt_slice)  # write
     # after the flight: the final map re-assembly (full mode), the evaluation and the files, not in wall_time_s
     metrics["post_flight_s"] = time.perf_counter() - wall0 - wall_s
     stack.close()
@@ -190,15 +187,16 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     return metrics
 
 
-def _record(t: float, T_world_body: np.ndarray, pos: np.ndarray | None, yaw: float, stack: NavStack,
+def _record(t: float, T_world_body: np.ndarray, pose: PlanningPose, stack: NavStack,
             estimator: str) -> dict[str, float]:
-    """One ``MissionLog`` row: the truth, the pose the mission planned from (``pos``, ``yaw``; None before
-    the fusion starts), the fused roll and pitch (full estimator) and the last SLAM pose given to the fusion."""
+    """One ``MissionLog`` row: the truth, the pose the mission planned from (no position before the fusion
+    starts), the fused roll and pitch (full estimator) and the last SLAM pose given to the fusion."""
     roll, pitch, _ = matrix_to_euler(T_world_body[:3, :3])
     row = {"t": t, "x_true": T_world_body[0, 3], "y_true": T_world_body[1, 3], "z_true": T_world_body[2, 3],
-           "yaw_true": _yaw(T_world_body), "roll_true": roll, "pitch_true": pitch}
+           "yaw_true": yaw_of(T_world_body), "roll_true": roll, "pitch_true": pitch}
+    pos = pose.position_m
     if pos is not None:
-        row.update(x_est=pos[0], y_est=pos[1], z_est=pos[2], yaw_est=yaw)
+        row.update(x_est=pos[0], y_est=pos[1], z_est=pos[2], yaw_est=pose.yaw_rad)
     fused = stack.fused_state(t) if estimator == "full" else None
     if fused is not None:
         r, p, _ = fused.euler_rad
@@ -206,7 +204,7 @@ def _record(t: float, T_world_body: np.ndarray, pos: np.ndarray | None, yaw: flo
     v = stack.last_vision
     if v is not None:
         row.update(x_slam=v.T_world_body[0, 3], y_slam=v.T_world_body[1, 3], z_slam=v.T_world_body[2, 3],
-                   yaw_slam=_yaw(v.T_world_body))
+                   yaw_slam=yaw_of(v.T_world_body))
     return row
 
 
