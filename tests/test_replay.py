@@ -15,7 +15,8 @@ from typer.testing import CliRunner
 from skyscout.autopilot.base import FlightMode
 from skyscout.config import load_settings
 from skyscout.errors import InputError
-from skyscout.flight import SimFlight
+from skyscout.flight import SimFlight, SimSource, SimVisionLink
+from skyscout.loop import EverySteps, SensorStep, run_loop
 from skyscout.messages import CameraIntrinsics, ImuSample, RangeSample, RgbdFrame
 from skyscout.metrics.trajectory import read_tum
 from skyscout.sim.scene import load_scene
@@ -28,7 +29,7 @@ from skyscout.sources.rosbag import (
     range_to_ros,
     rgbd_to_ros,
 )
-from skyscout.stack import NavStack
+from skyscout.stack import FrameOutput, NavStack, PlanningPose
 from skyscout.tools.replay import parse_topic_overrides, run_replay
 
 LIVE_S = 2.0
@@ -39,42 +40,50 @@ def _settings(tmp_path: Path, *extra: str):
     return load_settings(None, ["run.seed=3", f"run.runs_dir={tmp_path / 'runs'}", *extra])
 
 
+class _LiveLog:
+    """A ``Recorder`` of the loop: per frame the pose the autopilot is sent; per step what ``sim fly --record``
+    writes (the step's messages, then its ground truth)."""
+
+    def __init__(self, stack: NavStack, source: SimSource, writer: BagWriter) -> None:
+        self.stack, self.source, self.writer = stack, source, writer
+        self.times: list[float] = []
+        self.est: list[np.ndarray] = []
+        self.lost: list[bool] = []
+
+    def on_frame(self, step: SensorStep, frame: RgbdFrame, out: FrameOutput) -> None:
+        pose = self.stack.pose_for_autopilot(frame.t)
+        self.times.append(frame.t)
+        self.lost.append(out.lost)
+        self.est.append(np.full(3, np.nan) if pose is None else pose.position_m.copy())
+
+    def on_step(self, step: SensorStep, pose: PlanningPose | None) -> None:
+        if step.messages:
+            for m in step.messages:
+                self.writer.write(m)
+            self.writer.write(self.source.truth())
+
+
 def _live_run(tmp_path: Path, settings) -> tuple[list[float], np.ndarray, list[bool]]:
-    """A recorded SimFlight whose sensor stream drives a NavStack in-process, as tools/explore.py does."""
+    """The simulator's sensor stream through the one loop (as ``explore`` flies it), recorded into a bag; a
+    hover mission arms and takes off at 0.5 s."""
+    from skyscout.tools.fly_live import HoverMission
+
     stack = NavStack(settings, estimator="full")
-    times: list[float] = []
-    est: list[np.ndarray] = []
-    lost: list[bool] = []
+    flight = SimFlight(load_scene("room"), settings, render=True, vision=lambda gt: stack.pose_for_autopilot(gt.t))
+    source = SimSource(flight, LIVE_S)
     writer = BagWriter(tmp_path / "bag")
     writer.open()
-
-    def on_messages(msgs, gt) -> None:
-        for m in msgs:
-            out = stack.on_message(m, None if gt is None else gt.T_world_body)
-            if out is not None:  # an RGB-D frame
-                pose = stack.pose_for_autopilot(m.t)
-                times.append(m.t)
-                lost.append(out.lost)
-                est.append(np.full(3, np.nan) if pose is None else pose.position_m.copy())
-        for m in msgs:  # what `sim fly --record` writes: the step's messages, then its ground truth
-            writer.write(m)
-        writer.write(gt if gt is not None else flight.sim.ground_truth())
-
-    flight = SimFlight(load_scene("room"), settings, render=True, before_vision=on_messages)
+    rec = _LiveLog(stack, source, writer)
     try:
-        armed = False
-        while flight.t < LIVE_S:
-            flight.step()
-            if not armed and flight.t >= 0.5:
-                flight.autopilot.arm()
-                flight.autopilot.takeoff(1.0)
-                armed = True
+        end = run_loop(source, stack, link=SimVisionLink(flight), mission=HoverMission(flight.autopilot, 1.0, 30.0),
+                       schedule=EverySteps(10), recorder=rec)
+        assert end.reason == "source ended" and end.t is not None and end.t >= LIVE_S
         assert flight.autopilot.mode == FlightMode.TAKEOFF and flight.sim.crash is None
     finally:
         flight.close()
         writer.close()
         stack.close()
-    return times, np.array(est), lost
+    return rec.times, np.array(rec.est), rec.lost
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -36,6 +36,9 @@ from skyscout.slam.backend import SlamBackend
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.slam.mapping import OccupancyGrid2D, OccupancyMap3D, depth_cloud
 from skyscout.slam.pnp import rotation_deg
+
+if TYPE_CHECKING:
+    from skyscout.mission import MissionStack
 
 log = logging.getLogger(__name__)
 
@@ -347,3 +350,8 @@ class NavStack:
     def close(self) -> None:
         if self.slam is not None:
             self.slam.close()
+
+
+def _is_a_mission_stack(stack: NavStack) -> MissionStack:
+    """For mypy: NavStack implements what the mission asks of it (``mission.MissionStack``)."""
+    return stack

@@ -36,7 +36,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its wire proto
 
 from pymavlink import mavutil  # noqa: E402
 
-from skyscout.autopilot.base import AutopilotEvent, AutopilotState, FlightMode  # noqa: E402
+from skyscout.autopilot.base import Autopilot, AutopilotEvent, AutopilotState, FlightMode  # noqa: E402
 from skyscout.autopilot.config import MavlinkConfig  # noqa: E402
 from skyscout.autopilot.mavlink_frames import (  # noqa: E402
     pose_enu_to_ned,
@@ -926,3 +926,8 @@ class MavlinkAutopilot:
                     return got
             if time.monotonic() >= deadline:
                 raise AutopilotError(f"parameter {name}: no PARAM_VALUE after PARAM_SET within {timeout:.1f} s")
+
+
+def _is_an_autopilot(ap: MavlinkAutopilot) -> Autopilot:
+    """For mypy: MavlinkAutopilot implements the Autopilot Protocol (a missing or mistyped method fails `make lint`)."""
+    return ap

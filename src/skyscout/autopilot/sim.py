@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from skyscout.autopilot.base import AutopilotEvent, AutopilotState, FlightMode
+from skyscout.autopilot.base import Autopilot, AutopilotEvent, AutopilotState, FlightMode
 from skyscout.autopilot.config import AutopilotConfig
 from skyscout.autopilot.control import CascadedController
 from skyscout.autopilot.estimator import GRAVITY_M_S2, NavEstimator
@@ -178,3 +178,8 @@ class SimAutopilot:
 
     def _event(self, kind: str, detail: str) -> None:
         self._events.append(AutopilotEvent(self._t, kind, detail))
+
+
+def _is_an_autopilot(ap: SimAutopilot) -> Autopilot:
+    """For mypy: SimAutopilot implements the Autopilot Protocol (a missing or mistyped method fails `make lint`)."""
+    return ap

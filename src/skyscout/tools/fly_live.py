@@ -33,8 +33,10 @@ from skyscout.config import Settings
 from skyscout.errors import AutopilotError, InputError
 from skyscout.fusion.kalman import FusedState
 from skyscout.geometry import wrap_angle
-from skyscout.messages import GroundTruth, ImuSample, Message, RangeSample, RgbdFrame
+from skyscout.loop import AtRate, SensorStep, run_loop
+from skyscout.messages import ImuSample, Message, RangeSample, RgbdFrame
 from skyscout.runs import RunFolder, tum_line
+from skyscout.stack import FrameOutput, NavStack, PlanningPose
 
 log = logging.getLogger(__name__)
 
@@ -262,9 +264,129 @@ class HoverMission:
             self._set(t, "done")
 
 
+@dataclasses.dataclass(frozen=True)
 class _Phase:
-    def __init__(self, value: str) -> None:
-        self.value = value
+    value: str
+
+
+# --- the loop's parts for a real vehicle -------------------------------------------------------------------
+
+
+class LiveSource:
+    """Live or paced messages as one-message sensor steps (skyscout.loop), until ``max_time_s`` of wall time.
+
+    With the range from the autopilot (``hardware.fly.rangefinder = "autopilot"``) the source's own ranges
+    are dropped and the DISTANCE_SENSOR samples the autopilot relayed since the last step join each step."""
+
+    def __init__(self, messages: Iterable[Message], autopilot: Any, *, ranges_from_autopilot: bool,
+                 max_time_s: float) -> None:
+        self._messages, self.ap, self.max_time_s = messages, autopilot, max_time_s
+        self._from_ap = ranges_from_autopilot
+        self.ranges_from_autopilot = 0
+
+    def __iter__(self) -> Iterator[SensorStep]:
+        wall0 = time.monotonic()
+        for k, m in enumerate(self._messages, 1):
+            msgs: tuple[Message, ...] = () if self._from_ap and isinstance(m, RangeSample) else (m,)
+            if self._from_ap:
+                ranges = tuple(self.ap.drain_ranges())
+                self.ranges_from_autopilot += len(ranges)
+                msgs += ranges
+            yield SensorStep(m.t, k, msgs)
+            if time.monotonic() - wall0 > self.max_time_s:
+                log.warning("fly: max time %.0f s reached: landing", self.max_time_s)
+                return
+
+    def truth(self) -> None:
+        return None  # a real vehicle has no ground truth
+
+    @property
+    def stopped(self) -> str | None:
+        return None
+
+
+class RelayLink:
+    """The vision link of a real vehicle: the fused state after every step to the ``PoseRelay`` thread
+    (None while the SLAM has lost the latest frame: nothing is sent)."""
+
+    def __init__(self, relay: PoseRelay) -> None:
+        self.relay = relay
+
+    def send(self, step: SensorStep, stack: NavStack) -> None:
+        self.relay.publish(None if stack.lost else stack.fused_state(step.t))
+
+
+class ReadyGate:
+    """``fly``'s mission: wait until the vehicle reports ready (EKF origin, EKF flags, pre-arm; polled every
+    0.2 s of the source clock), then run the named mission on a clock that starts then. An AutopilotError in
+    a mission step (a refused command, the vehicle's own failsafe) ends it and is kept in ``error``; not ready
+    within ``hardware.mavlink.ready_timeout_s`` of wall time from the first step raises AutopilotError."""
+
+    def __init__(self, autopilot: Any, stack: NavStack, settings: Settings, mission_name: str,
+                 run: RunFolder) -> None:
+        self.ap, self.stack, self.settings, self.name, self.run = autopilot, stack, settings, mission_name, run
+        self.mission: Any = None
+        self.ready_since: float | None = None
+        self.armed_ever = False
+        self.error: str | None = None
+        self._first_wall: float | None = None
+        self._next_check = -math.inf
+
+    @property
+    def phase(self) -> _Phase:
+        if self.error is not None:
+            return _Phase("done")
+        return _Phase("waiting") if self.mission is None else self.mission.phase
+
+    def step(self, t: float, position_m: np.ndarray | None, yaw_rad: float, lost: bool) -> None:
+        if self.mission is None:
+            self._wait_ready(t)
+            return
+        assert self.ready_since is not None  # the mission starts when the vehicle is ready
+        try:
+            self.mission.step(t - self.ready_since, position_m, yaw_rad, lost)  # the mission's clock
+        except AutopilotError as exc:
+            self.error = str(exc)
+            log.error("mission stopped: %s", exc)
+            self.run.event(t, "mission_error", detail=self.error)
+        self.armed_ever = self.armed_ever or self.ap.state().armed
+
+    def _wait_ready(self, t: float) -> None:
+        now = time.monotonic()
+        if self._first_wall is None:
+            self._first_wall = now  # the EKF's readiness counts from the first sensor data
+        if t < self._next_check:
+            return
+        self._next_check = t + 0.2
+        timeout_s = self.settings.hardware.mavlink.ready_timeout_s
+        r = self.ap.readiness()
+        if r.ready:
+            self.ready_since = t
+            self.mission = _make_mission(self.name, self.stack, self.ap, self.settings)
+            self.run.event(t, "ready")
+            log.info("vehicle ready after %.1f s: starting the %s mission", now - self._first_wall, self.name)
+        elif now - self._first_wall > timeout_s:
+            raise AutopilotError(f"vehicle not ready to arm after {timeout_s:.0f} s: {r.reason}")
+
+
+class _LiveRecorder:
+    """Counts what the stack was fed (for summary.json) and the last step's time (for error events)."""
+
+    def __init__(self) -> None:
+        self.counts = {"imu": 0, "range": 0, "frames": 0, "frames_lost": 0}
+        self.t = 0.0
+
+    def on_frame(self, step: SensorStep, frame: RgbdFrame, out: FrameOutput) -> None:
+        self.counts["frames"] += 1
+        self.counts["frames_lost"] += int(out.lost)
+
+    def on_step(self, step: SensorStep, pose: PlanningPose | None) -> None:
+        self.t = step.t
+        for m in step.messages:
+            if isinstance(m, ImuSample):
+                self.counts["imu"] += 1
+            elif isinstance(m, RangeSample):
+                self.counts["range"] += 1
 
 
 # --- the runner ----------------------------------------------------------------------------------------
@@ -274,7 +396,6 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
                  autopilot: Any = None) -> dict[str, Any]:
     """Fly; write ``runs/fly-live-<UTC>/`` (config, events, estimate.tum, summary.json) and return the summary."""
     from skyscout.autopilot.mavlink import MavlinkAutopilot
-    from skyscout.stack import NavStack
 
     hw = settings.hardware
     messages, now, close_source, kind = open_source(settings, source)
@@ -291,79 +412,19 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
         run.close()
         raise
     stack = NavStack(settings, estimator="full")
-    counts = {"imu": 0, "range": 0, "frames": 0, "frames_lost": 0, "ranges_from_autopilot": 0}
     relay = PoseRelay(ap, hw.mavlink.rate_hz, now, hw.fly.max_pose_age_s)
-    mission: Any = None
-    ready_since: float | None = None
+    sensors = LiveSource(messages, ap, ranges_from_autopilot=hw.fly.rangefinder == "autopilot",
+                         max_time_s=hw.fly.max_time_s)
+    gate = ReadyGate(ap, stack, settings, mission_name, run)
+    recorder = _LiveRecorder()
     wall0 = time.monotonic()
-    lost = False
-    armed_ever = False
     error: str | None = None
     failure: BaseException | None = None
-    t = 0.0
-    feed_started: float | None = None  # wall clock of the first message: the EKF's readiness counts from it
-    next_mission = next_ready_check = -math.inf
     try:
         ap.set_origin()
-        first_frame = True
-        for m in messages:
-            t = m.t
-            if feed_started is None:
-                feed_started = time.monotonic()
-            if isinstance(m, ImuSample):
-                stack.on_imu(m)
-                counts["imu"] += 1
-            elif isinstance(m, RangeSample):
-                if hw.fly.rangefinder != "autopilot":
-                    stack.on_range(m)
-                    counts["range"] += 1
-            elif isinstance(m, RgbdFrame):
-                out = stack.on_frame(m, np.eye(4) if first_frame else None)  # the world is the take-off pose
-                first_frame = False
-                lost = out.lost
-                counts["frames"] += 1
-                counts["frames_lost"] += int(lost)
-            elif isinstance(m, GroundTruth):
-                continue
-            if hw.fly.rangefinder == "autopilot":
-                for r in ap.drain_ranges():
-                    stack.on_range(r)
-                    counts["ranges_from_autopilot"] += 1
-            fused = stack.fused_state(t)
-            relay.publish(None if lost else fused)  # a lost frame is never sent
-            if mission is None:
-                if t >= next_ready_check:
-                    next_ready_check = t + 0.2
-                    r = ap.readiness()
-                    if r.ready:
-                        ready_since = t
-                        mission = _make_mission(mission_name, stack, ap, settings)
-                        run.event(t, "ready")
-                        log.info("vehicle ready after %.1f s: starting the %s mission", time.monotonic() - wall0,
-                                 mission_name)
-                    elif time.monotonic() - feed_started > hw.mavlink.ready_timeout_s:
-                        raise AutopilotError(f"vehicle not ready to arm after {hw.mavlink.ready_timeout_s:.0f} s: "
-                                             f"{r.reason}")
-                continue
-            if t >= next_mission:
-                next_mission = t + 1.0 / hw.fly.mission_rate_hz
-                pos = None if fused is None else np.array(fused.position_m)
-                yaw = 0.0 if fused is None else float(fused.euler_rad[2])
-                assert ready_since is not None  # the mission starts when the vehicle is ready
-                try:
-                    mission.step(t - ready_since, pos, yaw, lost)  # the mission's clock starts when ready
-                except AutopilotError as exc:  # a refused command mid-flight (e.g. the vehicle's own failsafe)
-                    armed_ever = armed_ever or ap.state().armed
-                    error = str(exc)
-                    log.error("mission stopped: %s", exc)
-                    run.event(t, "mission_error", detail=error)
-                    break
-                armed_ever = armed_ever or ap.state().armed
-                if mission.phase.value == "done":
-                    break
-            if time.monotonic() - wall0 > hw.fly.max_time_s:
-                log.warning("fly: max time %.0f s reached: landing", hw.fly.max_time_s)
-                break
+        run_loop(sensors, stack, link=RelayLink(relay), mission=gate, schedule=AtRate(hw.fly.mission_rate_hz),
+                 recorder=recorder)  # fly
+        error = gate.error
         if ap.state().armed:  # the source ended, time is up or the mission stopped: land
             log.info("mission over while armed: LAND")
             if ap.mode_name not in ("LAND", "RTL"):
@@ -371,8 +432,8 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
             ap.wait_disarmed()
     except BaseException as exc:  # noqa: BLE001 - every exit path writes the record below, then re-raises
         failure = exc
-        error = error or str(exc) or type(exc).__name__
-        run.event(t, "error", detail=error, type=type(exc).__name__)
+        error = gate.error or str(exc) or type(exc).__name__
+        run.event(recorder.t, "error", detail=error, type=type(exc).__name__)
         _land_if_armed(ap)
     finally:
         relay.close()
@@ -381,13 +442,15 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
         stats = ap.stats
         if autopilot is None:
             ap.close()
-    st = ap.state()
+    st = ap.state()  # write
     with open(run.path / "estimate.tum", "w") as fh:
         for t_sent, T in relay.sent:
             fh.write(tum_line(t_sent, T))
     for e in getattr(ap, "event_log", []):
         run.event(e.t, e.kind, detail=e.detail)
     sent_times = list(stats.send_times)
+    counts = dict(recorder.counts, ranges_from_autopilot=sensors.ranges_from_autopilot)
+    counts["range"] -= sensors.ranges_from_autopilot  # the source's own
     summary = {
         "run_dir": str(run.path),
         "source": source,
@@ -395,10 +458,10 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
         "mission": mission_name,
         "connection": hw.mavlink.connection,
         "message": hw.mavlink.message,
-        "ready": mission is not None,
-        "phase": None if mission is None else mission.phase.value,
-        "armed_ever": armed_ever,
-        "landed": armed_ever and not st.armed,
+        "ready": gate.mission is not None,
+        "phase": None if gate.mission is None else gate.mission.phase.value,
+        "armed_ever": gate.armed_ever,
+        "landed": gate.armed_ever and not st.armed,
         "error": error,
         **counts,
         "poses_sent": stats.poses_sent,

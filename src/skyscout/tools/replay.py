@@ -26,8 +26,10 @@ import numpy as np
 
 from skyscout.config import Settings
 from skyscout.errors import InputError
-from skyscout.messages import GroundTruth, ImuSample, Message, PoseEstimate, RangeSample
+from skyscout.loop import SensorStep, run_loop
+from skyscout.messages import GroundTruth, ImuSample, Message, PoseEstimate, RangeSample, RgbdFrame
 from skyscout.runs import RunFolder, tum_line
+from skyscout.stack import FrameOutput, NavStack, PlanningPose
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +75,32 @@ def step_groups(messages: Iterable[Message]) -> Iterator[list[Message]]:
         yield group
 
 
+class BagSource:
+    """A bag as a ``SensorSource`` (skyscout.loop): one step per stamp, carrying the bag's ground truth of that
+    stamp when it has one, until ``max_time_s`` after the first stamp."""
+
+    def __init__(self, messages: Iterable[Message], max_time_s: float | None = None) -> None:
+        self._messages, self.max_time_s = messages, max_time_s
+        self._gt: GroundTruth | None = None
+
+    def __iter__(self) -> Iterator[SensorStep]:
+        t_first: float | None = None
+        for k, group in enumerate(step_groups(self._messages), 1):
+            t = group[0].t
+            t_first = t if t_first is None else t_first
+            if self.max_time_s is not None and t - t_first > self.max_time_s:
+                return
+            self._gt = next((m for m in group if isinstance(m, GroundTruth)), None)
+            yield SensorStep(t, k, tuple(group), self._gt)
+
+    def truth(self) -> GroundTruth | None:
+        return self._gt
+
+    @property
+    def stopped(self) -> str | None:
+        return None
+
+
 @dataclass
 class EstimateLog:
     """What the stack estimated, one row per RGB-D frame: the fused pose for the autopilot (None before the
@@ -83,22 +111,42 @@ class EstimateLog:
     lost: list[bool] = field(default_factory=list)
 
 
-def feed_group(stack: Any, group: list[Message], log_: EstimateLog, first_frame_pose: np.ndarray | None) -> None:
-    """One sensor step into the NavStack, in message order (the live runner's order, tools/explore.py)."""
-    gt = next((m for m in group if isinstance(m, GroundTruth)), None)
-    for m in group:
-        out = stack.on_message(m, gt.T_world_body if gt is not None else first_frame_pose)
-        if out is not None:  # an RGB-D frame
-            log_.t.append(m.t)
-            log_.lost.append(out.lost)
-            log_.poses.append(stack.pose_for_autopilot(m.t))
+class _ReplayRecorder:
+    """Per frame the pose the autopilot would be sent (and a ``frame_lost`` event); per step the message
+    counts and the bag's ground truth (``groundtruth.tum``)."""
+
+    def __init__(self, run: RunFolder, stack: NavStack) -> None:
+        self.run, self.stack = run, stack
+        self.est = EstimateLog()
+        self.gt_t: list[float] = []
+        self.gt_T: list[np.ndarray] = []
+        self.counts = {"imu": 0, "range": 0, "frames": 0, "groundtruth": 0}
+
+    def on_frame(self, step: SensorStep, frame: RgbdFrame, out: FrameOutput) -> None:
+        self.est.t.append(frame.t)
+        self.est.lost.append(out.lost)
+        self.est.poses.append(self.stack.pose_for_autopilot(frame.t))
+        self.counts["frames"] += 1
+        if out.lost:
+            self.run.event(frame.t, "frame_lost")
+
+    def on_step(self, step: SensorStep, pose: PlanningPose | None) -> None:
+        for m in step.messages:
+            if isinstance(m, GroundTruth):
+                self.counts["groundtruth"] += 1
+                self.gt_t.append(m.t)
+                self.gt_T.append(m.T_world_body)
+                self.run.pose(m.t, m.T_world_body)
+            elif isinstance(m, ImuSample):
+                self.counts["imu"] += 1
+            elif isinstance(m, RangeSample):
+                self.counts["range"] += 1
 
 
 def run_replay(bag: Path, settings: Settings, topics: Any = None, *, max_time_s: float | None = None,
                runs_name: str = "replay") -> dict[str, Any]:
     """Replay ``bag`` through a NavStack; write ``runs/<name>-<UTC>/`` and return summary.json's object."""
     from skyscout.sources.rosbag import BagReader
-    from skyscout.stack import NavStack
 
     bag = resolve_bag(bag)
     if topics is None:
@@ -107,46 +155,19 @@ def run_replay(bag: Path, settings: Settings, topics: Any = None, *, max_time_s:
     run = RunFolder(settings.run.runs_dir, runs_name, settings)
     run.event(0.0, "start", bag=str(bag), topics=topics.model_dump())
     stack = NavStack(settings, estimator="full")
-    est = EstimateLog()
-    gt_t: list[float] = []
-    gt_T: list[np.ndarray] = []
-    counts = {"imu": 0, "range": 0, "frames": 0, "groundtruth": 0}
-    t_first: float | None = None
+    recorder = _ReplayRecorder(run, stack)
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    n_frames_before = 0
     try:
-        for group in step_groups(reader):
-            t = group[0].t
-            t_first = t if t_first is None else t_first
-            if max_time_s is not None and t - t_first > max_time_s:
-                break
-            for m in group:
-                if isinstance(m, GroundTruth):
-                    counts["groundtruth"] += 1
-                    gt_t.append(m.t)
-                    gt_T.append(m.T_world_body)
-                    run.pose(m.t, m.T_world_body)
-                elif isinstance(m, ImuSample):
-                    counts["imu"] += 1
-                elif isinstance(m, RangeSample):
-                    counts["range"] += 1
-            start = np.eye(4) if n_frames_before == 0 else None
-            feed_group(stack, group, est, start)
-            counts["frames"] = len(est.t)
-            if len(est.t) > n_frames_before:
-                for k in range(n_frames_before, len(est.t)):
-                    if est.lost[k]:
-                        run.event(est.t[k], "frame_lost")
-                n_frames_before = len(est.t)
+        run_loop(BagSource(reader, max_time_s), stack, recorder=recorder)  # estimate: no vehicle, no mission
     finally:
         stack.close()
     wall_s, cpu_s = time.perf_counter() - wall0, time.process_time() - cpu0
-    if counts["frames"] == 0:
+    if recorder.counts["frames"] == 0:
         run.close()
         raise InputError(f"bag {bag} has no RGB-D frames on {topics.color_image} + {topics.depth_image} + "
                          f"{topics.camera_info}: name the topics with --topics KIND=/topic")
-    summary = _write(run, est, np.array(gt_t), np.array(gt_T).reshape(-1, 4, 4), counts, bag, reader.stats,
-                     wall_s, cpu_s)
+    summary = _write(run, recorder.est, np.array(recorder.gt_t), np.array(recorder.gt_T).reshape(-1, 4, 4),
+                     recorder.counts, bag, reader.stats, wall_s, cpu_s)  # evaluate, write
     run.close()
     return summary
 
@@ -194,6 +215,6 @@ def _write(run: RunFolder, est: EstimateLog, gt_t: np.ndarray, gt_T: np.ndarray,
         "cpu_time_s": round(cpu_s, 3),
     }
     run.write_json("summary.json", summary)
-    log.info("replay of %s: %d frames (%d lost), ATE %s m; run folder %s", bag, len(est.t), lost,
+    log.info("replay of %s: %d frames (%d lost), ATE %s m; run folder %s", bag, len(est.t), n_lost,
              "n/a" if ate_m is None else f"{ate_m:.3f}", p)
     return summary
