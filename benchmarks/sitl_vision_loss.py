@@ -158,7 +158,7 @@ def reboot(url: str) -> None:
 
 def setup(url: str, source: str, apply: bool) -> dict:
     cmd = [str(Path(sys.executable).with_name("skyscout")), "autopilot-setup", "--connect", url, "--json",
-           "--set", f"hardware.mavlink.position_source_z={source}", "--set", "hardware.mavlink.sensor_offset_m=[0,0,0]"]
+           "--set", f"hardware.mavlink.position_source_z={source}", "--set", "rig.camera.position_m=[0,0,0]"]
     res = subprocess.run(cmd + (["--apply"] if apply else []), capture_output=True, text=True, timeout=120)
     if res.returncode != 0:
         raise RuntimeError(f"autopilot-setup failed: {res.stderr[-2000:]}")
@@ -191,10 +191,10 @@ def run(binary: Path, defaults: Path, source: str, blackout_s: float, hover_s: f
         time.sleep(8.0)
         back = setup(urls[0], source, apply=False)
         out["after_reboot_still_to_change"] = [r["name"] for r in back["parameters"] if r["change"]]
-        cfg = MavlinkConfig(connection=urls[0], position_source_z=source, sensor_offset_m=(0.0, 0.0, 0.0),
+        cfg = MavlinkConfig(connection=urls[0], position_source_z=source,
                             ready_timeout_s=90.0, land_timeout_s=60.0)
         truth = Truth(urls[1])
-        with MavlinkAutopilot(cfg) as first:  # session 1: sets the origin
+        with MavlinkAutopilot(cfg, camera_position_m=(0.0, 0.0, 0.0)) as first:  # session 1: sets the origin
             t0 = time.monotonic()
             first.set_origin()
             out["session1_origin_s"] = round(time.monotonic() - t0, 2)

@@ -68,10 +68,13 @@ class Camera:
         self.thread.join(2.0)
 
 
+CAMERA_M = (0.10, 0.0, -0.02)  # the camera mount of these tests (rig.camera), body FLU
+
+
 def _config(url: str, **kw) -> MavlinkConfig:
     base = dict(connection=url, heartbeat_hz=5.0, link_timeout_s=0.6, reconnect_interval_s=0.2, connect_timeout_s=5,
                 command_timeout_s=2.0, ready_timeout_s=5.0, origin_timeout_s=3.0, land_timeout_s=10.0,
-                vision_loss_s=0.3, sensor_offset_m=(0.10, 0.0, -0.02))
+                vision_loss_s=0.3)
     base.update(kw)
     return MavlinkConfig(**base)
 
@@ -86,7 +89,7 @@ def fake():
 
 @pytest.fixture
 def ap(fake):
-    a = MavlinkAutopilot(_config(fake.url))
+    a = MavlinkAutopilot(_config(fake.url), camera_position_m=CAMERA_M)
     yield a
     a.close()
 
@@ -271,7 +274,7 @@ def test_odometry_in_other_frames_is_dropped_by_the_fake(fake: FakeArduPilot, ap
 
 
 def test_vision_position_estimate_message(fake: FakeArduPilot) -> None:
-    with MavlinkAutopilot(_config(fake.url, message="VISION_POSITION_ESTIMATE")) as ap:
+    with MavlinkAutopilot(_config(fake.url, message="VISION_POSITION_ESTIMATE"), camera_position_m=CAMERA_M) as ap:
         T = make_T(euler_to_matrix(0.0, 0.0, 0.3), [1.0, 2.0, 0.5])
         ap.send_vision_pose(PoseEstimate(2.0, T, 1.0))
         _wait(lambda: len(fake.vpe) == 1, 3.0, "VISION_POSITION_ESTIMATE")
@@ -294,7 +297,8 @@ def test_dropped_link_reconnects(fake: FakeArduPilot, ap: MavlinkAutopilot) -> N
 def test_udp_link_and_rangefinder_through_distance_sensor() -> None:
     fake = FakeArduPilot("udp")
     try:
-        with MavlinkAutopilot(_config(fake.url), clock=lambda: 100.0 + time.monotonic()) as ap:
+        with MavlinkAutopilot(_config(fake.url), clock=lambda: 100.0 + time.monotonic(),
+                              camera_position_m=CAMERA_M) as ap:
             ap.set_mode("GUIDED")
             _wait(lambda: len(ap.drain_ranges()) > 0 or False, 3.0, "DISTANCE_SENSOR")
             time.sleep(0.2)
@@ -311,11 +315,12 @@ def test_signed_link_accepts_only_signed_commands(tmp_path: Path) -> None:
     key = load_signing_key(key_file)
     fake = FakeArduPilot("tcp", signing_key=key)
     try:
-        with MavlinkAutopilot(_config(fake.url, signing_key_path=key_file)) as ap:
+        with MavlinkAutopilot(_config(fake.url, signing_key_path=key_file), camera_position_m=CAMERA_M) as ap:
             ap.set_mode("GUIDED")
             assert fake.mode == GUIDED
         assert fake.mav.signing.goodsig_count > 0
-        with MavlinkAutopilot(_config(fake.url, command_timeout_s=0.5)) as stranger:  # no key
+        with MavlinkAutopilot(_config(fake.url, command_timeout_s=0.5),
+                              camera_position_m=CAMERA_M) as stranger:  # no key
             with pytest.raises(AutopilotError, match="no COMMAND_ACK"):
                 stranger.set_mode("LAND")
         assert fake.mode == GUIDED and fake.mav.signing.reject_count > 0
@@ -351,7 +356,7 @@ def test_nobody_there_is_an_actionable_autopilot_error() -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     with pytest.raises(AutopilotError, match="no HEARTBEAT.*SERIALn_PROTOCOL"):
-        MavlinkAutopilot(_config(f"tcp:127.0.0.1:{port}", connect_timeout_s=0.5))
+        MavlinkAutopilot(_config(f"tcp:127.0.0.1:{port}", connect_timeout_s=0.5), camera_position_m=CAMERA_M)
 
 
 # --- ArduPilot as it really behaves (observed on ArduCopter SITL) ------------------------------------------
@@ -359,7 +364,7 @@ def test_nobody_there_is_an_actionable_autopilot_error() -> None:
 
 def test_a_silent_vehicle_streams_telemetry_once_skyscout_asks(fake: FakeArduPilot) -> None:
     assert fake.intervals == {}  # SRn_* = 0: nothing but HEARTBEAT until asked
-    with MavlinkAutopilot(_config(fake.url)) as ap:
+    with MavlinkAutopilot(_config(fake.url), camera_position_m=CAMERA_M) as ap:
         _wait(lambda: not ap.telemetry_missing(), 3.0, "the requested telemetry")
         assert set(fake.intervals) >= {"SYS_STATUS", "EKF_STATUS_REPORT", "LOCAL_POSITION_NED", "ATTITUDE"}
         assert fake.intervals["LOCAL_POSITION_NED"] == pytest.approx(1 / 20.0)
@@ -370,7 +375,7 @@ def test_a_silent_vehicle_streams_telemetry_once_skyscout_asks(fake: FakeArduPil
 def test_older_firmware_gets_its_streams_through_request_data_stream() -> None:
     fake = FakeArduPilot("tcp", refuse_message_interval=True)
     try:
-        with MavlinkAutopilot(_config(fake.url, telemetry_timeout_s=0.3)) as ap:
+        with MavlinkAutopilot(_config(fake.url, telemetry_timeout_s=0.3), camera_position_m=CAMERA_M) as ap:
             _wait(lambda: not ap.telemetry_missing(), 3.0, "telemetry through REQUEST_DATA_STREAM")
             assert "REQUEST_DATA_STREAM" in fake.received_types
     finally:
@@ -380,7 +385,7 @@ def test_older_firmware_gets_its_streams_through_request_data_stream() -> None:
 def test_readiness_names_missing_telemetry_as_the_cause_not_the_ekf() -> None:
     fake = FakeArduPilot("tcp", mute=True)  # heartbeats, but it ignores every request
     try:
-        with MavlinkAutopilot(_config(fake.url, telemetry_timeout_s=0.2)) as ap:
+        with MavlinkAutopilot(_config(fake.url, telemetry_timeout_s=0.2), camera_position_m=CAMERA_M) as ap:
             _wait(lambda: ap.stats.telemetry_requests >= 2, 3.0, "a second round of requests")
             r = ap.readiness()
             assert not r.ready and "no telemetry" in r.reason and "EKF_STATUS_REPORT" in r.reason
@@ -392,10 +397,11 @@ def test_readiness_names_missing_telemetry_as_the_cause_not_the_ekf() -> None:
 
 
 def test_a_second_session_on_the_same_boot_accepts_the_origin_already_set(fake: FakeArduPilot) -> None:
-    with MavlinkAutopilot(_config(fake.url)) as first:
+    with MavlinkAutopilot(_config(fake.url), camera_position_m=CAMERA_M) as first:
         first.set_origin()
     assert fake.origin and fake.origin_sets == 1
-    with MavlinkAutopilot(_config(fake.url, origin_lat_deg=10.0, origin_timeout_s=2.0)) as second:
+    with MavlinkAutopilot(_config(fake.url, origin_lat_deg=10.0, origin_timeout_s=2.0),
+                          camera_position_m=CAMERA_M) as second:
         second.set_origin()  # the fake ignores SET_GPS_GLOBAL_ORIGIN now; asking for the origin finds it
         assert second.readiness().origin and second.origin_llh[0] == pytest.approx(51.4779)
     assert fake.origin_sets == 1 and "COMMAND_LONG" in fake.received_types
@@ -432,7 +438,7 @@ def _hover_then_lose_vision(fake: FakeArduPilot, ap: MavlinkAutopilot, cam: Came
 def test_vision_loss_in_hover_lands_without_climbing_on_the_default_height_source(fake: FakeArduPilot) -> None:
     for p in ardupilot_parameters("ODOMETRY", (0.10, 0.0, -0.02)):  # what autopilot-setup --apply writes
         fake.params[p.name] = p.value
-    with MavlinkAutopilot(_config(fake.url)) as ap:
+    with MavlinkAutopilot(_config(fake.url), camera_position_m=CAMERA_M) as ap:
         cam = Camera(fake, ap)
         try:
             _hover_then_lose_vision(fake, ap, cam)
@@ -449,7 +455,7 @@ def test_vision_as_the_only_height_source_climbs_away_after_a_vision_loss(fake: 
     reference with the poses, and LAND climbs. The fake reproduces it; skyscout warns when asked for it."""
     for p in ardupilot_parameters("ODOMETRY", (0.10, 0.0, -0.02), "external_nav"):
         fake.params[p.name] = p.value
-    with MavlinkAutopilot(_config(fake.url)) as ap:
+    with MavlinkAutopilot(_config(fake.url), camera_position_m=CAMERA_M) as ap:
         cam = Camera(fake, ap)
         try:
             _hover_then_lose_vision(fake, ap, cam)
@@ -492,7 +498,7 @@ def test_takeoff_ends_in_guided_once_the_altitude_is_reached(fake: FakeArduPilot
 
 def test_repeated_statustexts_are_logged_once_and_counted(fake: FakeArduPilot) -> None:
     fake.field_elevation_period_s = 0.05  # ArduPilot: "Field Elevation Set: 0m" once a second at altitude 0
-    with MavlinkAutopilot(_config(fake.url, statustext_repeat_s=60.0)) as ap:
+    with MavlinkAutopilot(_config(fake.url, statustext_repeat_s=60.0), camera_position_m=CAMERA_M) as ap:
         ap.set_origin()
         _wait(lambda: ap.stats.statustexts >= 10, 3.0, "ten texts")
         texts = [e.detail for e in ap.event_log if e.kind == "statustext"]
@@ -504,8 +510,8 @@ def test_autopilot_setup_refuses_a_rangefinder_height_without_a_rangefinder(fake
     from skyscout.autopilot.mavlink_setup import run_autopilot_setup
 
     with pytest.raises(AutopilotError, match="RNGFND1_TYPE"):
-        run_autopilot_setup(_config(fake.url, position_source_z="rangefinder"), apply=True)
-    out = run_autopilot_setup(_config(fake.url, position_source_z="external_nav"))
+        run_autopilot_setup(_config(fake.url, position_source_z="rangefinder"), camera_position_m=CAMERA_M, apply=True)
+    out = run_autopilot_setup(_config(fake.url, position_source_z="external_nav"), camera_position_m=CAMERA_M)
     assert out["warnings"] and "no height reference" in out["warnings"][0]
     assert json.dumps(out)
 
@@ -515,7 +521,7 @@ def test_autopilot_setup_writes_gps_type_on_firmware_before_4_6(fake: FakeArduPi
     from skyscout.autopilot.mavlink_setup import run_autopilot_setup
 
     fake.params["GPS_TYPE"] = fake.params.pop("GPS1_TYPE")
-    out = run_autopilot_setup(_config(fake.url), apply=True)
+    out = run_autopilot_setup(_config(fake.url), camera_position_m=CAMERA_M, apply=True)
     rows = {r["name"]: r for r in out["parameters"]}
     assert rows["GPS1_TYPE"]["name_on_vehicle"] == "GPS_TYPE" and rows["GPS1_TYPE"]["current"] == 0.0
     assert fake.params["GPS_TYPE"] == 0.0 and "GPS1_TYPE" not in fake.params and "GPS1_TYPE" in out["changed"]

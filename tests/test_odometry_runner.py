@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from skyscout.config import Settings, load_settings
-from skyscout.geometry import T_body_camera, invert_T, make_T
+from skyscout.geometry import invert_T, make_T
 from skyscout.metrics.trajectory import read_tum
+from skyscout.rig import T_body_camera
 from skyscout.sim.scene import load_scene
 from skyscout.sim.world import Simulator, steps_per_sample
 from skyscout.tools.odometry import summarize, track_simulation
@@ -34,7 +35,7 @@ def test_camera_groundtruth_is_the_pose_that_was_rendered() -> None:
         every = steps_per_sample(settings.sim.physics_rate_hz, settings.sim.camera.rate_hz, "camera")
         cam = sim.model.camera("rgbd").id
         flip = np.diag([1.0, -1.0, -1.0])  # MuJoCo camera (x right, y up, looks along -z) -> optical
-        T_bc = T_body_camera(settings.sim.camera.mount_offset_m)
+        T_bc = T_body_camera(settings.rig)
         thrust = np.full(4, 0.3 * 9.81 * settings.sim.vehicle.mass_kg)  # not enough to hover: it tilts and falls
         thrust[0] *= 1.05
         checked = 0

@@ -80,7 +80,7 @@ def test_depth_at_a_known_wall_equals_its_distance():
     try:
         place(sim, 0.0, 0.0, 1.2)
         frame = sim.camera.sample(sim.data, 0.0)
-        cam_x = Settings().sim.camera.mount_offset_m[0]
+        cam_x = Settings().rig.camera.position_m[0]
         expected = 3.0 - cam_x
         patch = frame.depth_m[230:250, 310:330]
         assert np.median(patch) == pytest.approx(expected, abs=0.005)
@@ -95,6 +95,37 @@ def test_depth_at_a_known_wall_equals_its_distance():
         sim.close()
 
 
+
+
+def test_the_simulated_vehicle_carries_its_sensors_where_the_rig_says():
+    """rig.* is the one description of the mounts: the simulator's camera, rangefinder and IMU sit there, and
+    the camera's pose is T_body_camera(rig) (the same matrix the NavStack uses)."""
+    from skyscout.rig import T_body_camera
+
+    rig = load_settings(None, ["rig.camera.position_m=[0.2,0.05,0.03]", "rig.rangefinder.position_m=[-0.1,0,-0.08]",
+                               "rig.imu.position_m=[0.01,0,0.02]"]).rig
+    scene = parse_scene(WALL_SCENE)
+    sim = Simulator(scene, Settings().sim, seed=2, render=True, rig=rig)
+    try:
+        place(sim, 0.0, 0.0, 1.2, yaw_rad=0.3)
+        m, d = sim.model, sim.data
+        T_world_body = np.eye(4)
+        T_world_body[:3, :3] = d.xmat[m.body("vehicle").id].reshape(3, 3)
+        T_world_body[:3, 3] = d.xpos[m.body("vehicle").id]
+        T_world_cam = T_world_body @ T_body_camera(rig)
+        np.testing.assert_allclose(d.cam_xpos[m.camera("rgbd").id], T_world_cam[:3, 3], atol=1e-9)
+        # MuJoCo's camera looks along its -z with +y up: the optical frame is its (x, -y, -z)
+        R_mj = d.cam_xmat[m.camera("rgbd").id].reshape(3, 3)
+        np.testing.assert_allclose(R_mj @ np.diag([1.0, -1.0, -1.0]), T_world_cam[:3, :3], atol=1e-9)
+        for site, mount in (("rangefinder", rig.rangefinder), ("imu", rig.imu)):
+            np.testing.assert_allclose(d.site_xpos[m.site(site).id], (T_world_body @ [*mount.position_m, 1.0])[:3],
+                                       atol=1e-9)
+        # the wall 3.0 m ahead along x: the camera's depth on its axis is the wall less the mount's reach
+        place(sim, 0.0, 0.0, 1.2)
+        _, depth = sim.camera.render(sim.data)
+        assert depth[240, 320] == pytest.approx(3.0 - 0.2, abs=1e-3)
+    finally:
+        sim.close()
 
 @pytest.mark.slow
 def test_injected_blackouts_darken_the_colour_image_and_keep_the_depth():

@@ -20,6 +20,7 @@ from skyscout.explore.config import ExploreConfig
 from skyscout.fusion.config import FusionConfig
 from skyscout.height.config import HeightConfig
 from skyscout.planning.config import PlanningConfig
+from skyscout.rig import RigConfig
 from skyscout.sim.config import SimConfig
 from skyscout.slam.config import SlamConfig
 from skyscout.sources.config import RealsenseConfig, ReplayTopicsConfig, UartConfig
@@ -106,6 +107,7 @@ class StackConfig(_Block):
 class Settings(_Block):
     """All of skyscout's configuration."""
 
+    rig: RigConfig = RigConfig()
     sim: SimConfig = SimConfig()
     autopilot: AutopilotConfig = AutopilotConfig()
     height: HeightConfig = HeightConfig()

@@ -106,7 +106,7 @@ class SimFlight:
         profile: bool = False,
         before_vision: Callable[[list[Message], GroundTruth | None], None] | None = None,
     ) -> None:
-        self.sim = Simulator(scene, settings.sim, settings.run.seed, render=render, profile=profile)
+        self.sim = Simulator(scene, settings.sim, settings.run.seed, render=render, profile=profile, rig=settings.rig)
         self.autopilot = SimAutopilot(settings.autopilot, settings.sim.vehicle)
         self.run = run
         self._vision = vision

@@ -15,12 +15,6 @@ from numpy.typing import ArrayLike
 R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
-def T_body_camera(mount_offset_m: ArrayLike) -> np.ndarray:
-    """(4, 4) pose of the camera optical frame in the body (FLU) frame: forward-looking, at the mount offset
-    (``CameraConfig.mount_offset_m``)."""
-    return make_T(R_BODY_OPTICAL, np.asarray(mount_offset_m, dtype=np.float64))
-
-
 def quat_wxyz_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
     """(..., 4) unit quaternions w, x, y, z -> (..., 3, 3) rotation matrices."""
     q = np.asarray(quat_wxyz, dtype=np.float64)

@@ -25,13 +25,14 @@ from skyscout.config import Settings
 from skyscout.errors import InputError
 from skyscout.explore.frontiers import FrontierDetector, FrontierResult, NoFreeCell
 from skyscout.fusion.kalman import FusedState, FusionKalman
-from skyscout.geometry import T_body_camera, invert_T, yaw_of
+from skyscout.geometry import invert_T, yaw_of
 from skyscout.height.estimator import HeightEstimate, HeightEstimator
 from skyscout.messages import ImuSample, PoseEstimate, RangeSample, RgbdFrame
 from skyscout.planning.reachability import ObstacleIndex, ReachabilityChecker
 from skyscout.planning.route import RouteCheck, grid_route
 from skyscout.planning.safety import ReactiveStop, StopDecision
 from skyscout.planning.vff import VffPlanner, VffStep
+from skyscout.rig import T_body_camera
 from skyscout.slam.backend import SlamBackend
 from skyscout.slam.grid2d import ProjectedGrid
 from skyscout.slam.mapping import OccupancyGrid2D, OccupancyMap3D, depth_cloud
@@ -70,11 +71,11 @@ class NavStack:
         self.settings = settings
         self.estimator = estimator
         self.use_height = use_height
-        self.T_body_camera = T_body_camera(settings.sim.camera.mount_offset_m)
+        self.T_body_camera = T_body_camera(settings.rig)
         self._T_camera_body = invert_T(self.T_body_camera)
         self.slam = SlamBackend(settings.slam) if estimator == "full" else None
         self._map = OccupancyMap3D(settings.slam.mapping) if estimator == "groundtruth" else None
-        self.height = HeightEstimator(settings.height) if use_height else None
+        self.height = HeightEstimator(settings.height, settings.rig.rangefinder.position_m) if use_height else None
         self.fusion = FusionKalman(settings.fusion)
         self.frontiers = FrontierDetector(settings.explore)
         self.reachability = ReachabilityChecker(settings.planning.reachability)

@@ -64,8 +64,6 @@ class MavlinkConfig(_Block):
     origin_lat_deg: float = Field(51.4779, ge=-90.0, le=90.0)
     origin_lon_deg: float = Field(-0.0015, ge=-180.0, le=180.0)
     origin_alt_m: float = 0.0
-    # where the pose sent refers to: the camera, in the body FLU frame (VISO_POS_X/Y/Z are its FRD form)
-    sensor_offset_m: tuple[float, float, float] = (0.10, 0.0, 0.0)
     signing_key_path: Path | None = None  # 32-byte key (or a passphrase, SHA-256 hashed); None: no signing
     allow_unsigned: bool = False  # with a key: accept unsigned incoming messages too
     allow_all_interfaces: bool = False

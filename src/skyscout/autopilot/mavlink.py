@@ -7,7 +7,7 @@ notices when no pose has been sent for ``vision_loss_s`` while armed. Commands b
 are acknowledged, each wait bounded by a timeout whose ``AutopilotError`` says what to do.
 
 Frames: the Protocol speaks ENU/FLU (docs/design.md); NED/FRD exist only here and in ``mavlink_frames``. The pose
-sent is that of the camera mount (``sensor_offset_m`` in FLU) with the body's attitude; ArduPilot removes
+sent is that of the camera mount (``rig.camera``, FLU) with the body's attitude; ArduPilot removes
 the lever arm itself (VISO_POS_X/Y/Z, see ``skyscout autopilot-setup``).
 
 External navigation is ``ODOMETRY`` (frame_id MAV_FRAME_LOCAL_FRD, child MAV_FRAME_BODY_FRD: ArduPilot drops
@@ -214,8 +214,9 @@ class MavlinkAutopilot:
     """
 
     def __init__(self, config: MavlinkConfig, *, clock: Callable[[], float] = time.monotonic,
-                 connect: bool = True) -> None:
+                 connect: bool = True, camera_position_m: tuple[float, float, float] = (0.10, 0.0, 0.0)) -> None:
         self.cfg = config
+        self.camera_position_m = np.asarray(camera_position_m, dtype=np.float64)  # rig.camera, body FLU
         self.url = check_connection_string(config.connection, config.allow_all_interfaces)
         self.clock = clock
         self._key = None if config.signing_key_path is None else load_signing_key(config.signing_key_path)
@@ -809,7 +810,7 @@ class MavlinkAutopilot:
             if 0.0 < dt <= 0.5:
                 v = (pose.T_world_body[:3, 3] - last.T_world_body[:3, 3]) / dt
                 self._velocity_enu = 0.5 * self._velocity_enu + 0.5 * v
-        nav = external_nav_of(pose, np.asarray(self.cfg.sensor_offset_m), self._velocity_enu, self._reset_counter)
+        nav = external_nav_of(pose, self.camera_position_m, self._velocity_enu, self._reset_counter)
         p, v = nav.position_ned_m, nav.velocity_frd_m_s
         if self.cfg.message == "ODOMETRY":
             ok = self._send("odometry_send", nav.time_usec, mav.MAV_FRAME_LOCAL_FRD, mav.MAV_FRAME_BODY_FRD,

@@ -13,11 +13,13 @@ from skyscout.errors import AutopilotError
 log = logging.getLogger(__name__)
 
 
-def run_autopilot_setup(config: MavlinkConfig, apply: bool = False) -> dict[str, Any]:
-    """Connect, compare each parameter with the vehicle's value, optionally PARAM_SET the differing ones."""
+def run_autopilot_setup(config: MavlinkConfig, apply: bool = False,
+                        camera_position_m: tuple[float, float, float] = (0.10, 0.0, 0.0)) -> dict[str, Any]:
+    """Connect, compare each parameter with the vehicle's value, optionally PARAM_SET the differing ones;
+    ``camera_position_m`` is the camera mount (``rig.camera``, body FLU) that VISO_POS_X/Y/Z describe."""
     from skyscout.autopilot.mavlink import MavlinkAutopilot
 
-    wanted = ardupilot_parameters(config.message, config.sensor_offset_m, config.position_source_z)
+    wanted = ardupilot_parameters(config.message, camera_position_m, config.position_source_z)
     current: dict[str, float | None] = {}
     changed: list[str] = []
     on_vehicle: dict[str, str] = {}  # our name -> the firmware's (GPS1_TYPE is GPS_TYPE before ArduPilot 4.6)

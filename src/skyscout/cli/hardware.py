@@ -38,7 +38,8 @@ def autopilot_setup(
     from skyscout.autopilot.mavlink_setup import run_autopilot_setup
 
     settings = _with_connect(settings_from(config, set_, None), connect)
-    result = run_autopilot_setup(settings.hardware.mavlink, apply=apply)
+    result = run_autopilot_setup(settings.hardware.mavlink, apply=apply,
+                                 camera_position_m=settings.rig.camera.position_m)
     if as_json:
         emit(result, True)
         return

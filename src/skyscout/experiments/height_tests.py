@@ -153,7 +153,7 @@ def run_height_flight(spec: HeightTestSpec, seed: int, settings: Settings, heigh
     odometry = DriftingOdometry(settings.sim.odometry, np.random.default_rng([seed, 7]))
     flight = SimFlight(scene, settings, vision=odometry.update)  # the autopilot's vision = the drifting odometry
     ap = flight.autopilot
-    est = HeightEstimator(height)
+    est = HeightEstimator(height, settings.rig.rangefinder.position_m)
     timer = _GroundTimer(est.ground)  # instrumentation stays in the runner: blocks never read a clock
     height_ms: list[float] = []
     sample_ms: list[float] = []

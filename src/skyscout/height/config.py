@@ -68,7 +68,6 @@ class HeightConfig(_Block):
     reject_above_plane_m: float = Field(0.3, gt=0.0)  # §4.2.2: points > 0.3 m above the plane are objects
     max_range_m: float = Field(4.0, gt=0.1, le=10.0)  # VL53L1X long-distance mode (datasheet DS12385)
     min_range_m: float = Field(0.04, ge=0.0)  # VL53L1X minimum ranging distance 4 cm
-    rangefinder_offset_m: tuple[float, float, float] = (0.0, 0.0, -0.05)  # body FLU, = sim.rangefinder
     plane_period_s: float = Field(0.0, ge=0.0)  # 0: re-estimate the plane with every sample (paper: 0.2 s)
     max_points: int = Field(20_000, ge=0)  # sliding window of points (0 = keep all, as the paper)
     # --- default-mode differences from the paper (each measured in docs/height.md) ---

@@ -5,7 +5,8 @@ Feed it the three streams in time order: ``update_odometry(PoseEstimate)``, ``up
 the sample was bad). Time comes only from the messages' ``t``.
 
 Frames: world (odometry) ENU z up, body FLU; the rangefinder looks along body -z from
-``rangefinder_offset_m``. "Height" is the vertical distance of the body origin above the floor plane.
+``rangefinder_position_m`` (``rig.rangefinder``). "Height" is the vertical distance of the body origin above
+the floor plane.
 """
 
 from __future__ import annotations
@@ -92,14 +93,15 @@ class _Pose:
 class HeightEstimator:
     """The height block: ``update_odometry``, ``update_imu``, ``update_range`` -> ``HeightEstimate``."""
 
-    def __init__(self, config: HeightConfig | None = None) -> None:
+    def __init__(self, config: HeightConfig | None = None,
+                 rangefinder_position_m: tuple[float, float, float] = (0.0, 0.0, -0.05)) -> None:
         self.config = config or HeightConfig()
         self._cfg = c = self.config.effective()
         self.ground = GroundPlane(c)
         self.kalman = HeightKalman(c.kalman)
         self.stats = HeightStats()
         self.estimate: HeightEstimate | None = None
-        self._offset = np.asarray(c.rangefinder_offset_m, dtype=np.float64)
+        self._offset = np.asarray(rangefinder_position_m, dtype=np.float64)  # rig.rangefinder, body FLU
         self._poses: deque[_Pose] = deque(maxlen=2)
         self._reset_counter: int | None = None
         self._imu: deque[tuple[float, np.ndarray]] = deque()  # (time it takes over, world acceleration)

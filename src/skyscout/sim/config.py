@@ -17,7 +17,6 @@ class CameraConfig(_Block):
     width: Literal[640, 320] = 640
     height: Literal[480, 240] = 480
     fovy_deg: float = Field(58.0, gt=10, lt=120)  # D435 depth vertical FOV 58 deg
-    mount_offset_m: tuple[float, float, float] = (0.10, 0.0, 0.0)  # §5.2: 10 cm ahead of the CoG
     min_depth_m: float = Field(0.28, ge=0.05)  # D435 minimum Z at 848x480
     max_depth_m: float = Field(8.0, gt=0.5, le=20.0)
     baseline_m: float = Field(0.050, gt=0)  # D435 stereo baseline 50 mm
@@ -36,7 +35,6 @@ class RangefinderConfig(_Block):
     max_range_m: float = Field(4.0, gt=0.1, le=10.0)  # long-distance mode, dark target
     min_range_m: float = Field(0.04, ge=0.0)
     noise_std_m: float = Field(0.003, ge=0.0)  # "a few mm" ranging standard deviation
-    mount_offset_m: tuple[float, float, float] = (0.0, 0.0, -0.05)
 
 
 class ImuConfig(_Block):

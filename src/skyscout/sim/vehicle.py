@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skyscout.rig import RigConfig
 from skyscout.sim.config import SimConfig, VehicleConfig
 
 VEHICLE_BODY = "vehicle"
@@ -33,9 +34,10 @@ def rest_height_m() -> float:
     return HULL_HALF_M[2] + LEG_LENGTH_M
 
 
-def vehicle_fragments(sim: SimConfig, spawn_xy_m: tuple[float, float], spawn_yaw_rad: float) -> dict[str, str]:
+def vehicle_fragments(sim: SimConfig, rig: RigConfig, spawn_xy_m: tuple[float, float],
+                      spawn_yaw_rad: float) -> dict[str, str]:
     """MJCF fragments ``vehicle_body``, ``vehicle_actuators``, ``vehicle_sensors`` for ``scene_to_mjcf``."""
-    v, cam, rf = sim.vehicle, sim.camera, sim.rangefinder
+    v, cam = sim.vehicle, sim.camera
     z0 = rest_height_m() + 0.002
     qw, qz = np.cos(spawn_yaw_rad / 2), np.sin(spawn_yaw_rad / 2)
     ixx, iyy, izz = v.inertia_kg_m2
@@ -64,12 +66,13 @@ def vehicle_fragments(sim: SimConfig, spawn_xy_m: tuple[float, float], spawn_yaw
             f'<geom name="vehicle_leg{i}" type="box" pos="{sx * 0.1} {sy * 0.1} {-hz - LEG_LENGTH_M / 2}" '
             f'size="0.01 0.01 {LEG_LENGTH_M / 2}" group="{grp}" mass="0" rgba="0.1 0.1 0.1 1"/>'
         )
-    cx, cy, cz = cam.mount_offset_m
+    cx, cy, cz = rig.camera.position_m
     # MuJoCo cameras look along their -z with +y up: xyaxes puts camera x on body -y, camera y on body +z
     parts.append(f'<camera name="rgbd" pos="{cx} {cy} {cz}" xyaxes="0 -1 0 0 0 1" fovy="{cam.fovy_deg}"/>')
-    rx, ry, rz = rf.mount_offset_m
+    rx, ry, rz = rig.rangefinder.position_m
     parts.append(f'<site name="rangefinder" pos="{rx} {ry} {rz}" size="0.005"/>')
-    parts.append('<site name="imu" pos="0 0 0" size="0.005"/>')
+    ix, iy, iz = rig.imu.position_m
+    parts.append(f'<site name="imu" pos="{ix} {iy} {iz}" size="0.005"/>')
     parts.append("</body>")
     km = v.yaw_moment_per_thrust_m
     acts = [

@@ -15,6 +15,7 @@ import numpy as np
 from skyscout.errors import SimulationError
 from skyscout.geometry import make_T, quat_wxyz_to_matrix
 from skyscout.messages import GroundTruth, Message
+from skyscout.rig import RigConfig
 from skyscout.sim.config import SimConfig
 from skyscout.sim.crash import Crash, CrashDetector
 from skyscout.sim.gl import create_gl_context
@@ -34,9 +35,10 @@ def steps_per_sample(physics_rate_hz: float, rate_hz: float, name: str) -> int:
     return n
 
 
-def build_model(scene: Scene, sim: SimConfig, seed: int) -> mujoco.MjModel:
+def build_model(scene: Scene, sim: SimConfig, seed: int, rig: RigConfig | None = None) -> mujoco.MjModel:
     """Compile scene + vehicle into a MuJoCo model with the configured physics step."""
-    frags = vehicle_fragments(sim, (scene.spawn.x, scene.spawn.y), math.radians(scene.spawn.yaw_deg))
+    frags = vehicle_fragments(sim, rig or RigConfig(), (scene.spawn.x, scene.spawn.y),
+                              math.radians(scene.spawn.yaw_deg))
     xml, assets = scene_to_mjcf(scene, seed, **frags)
     try:
         model = mujoco.MjModel.from_xml_string(xml, assets)
@@ -54,9 +56,10 @@ class Simulator:
     Randomness: one child stream of ``seed`` per sensor, so a run is reproducible bit for bit.
     """
 
-    def __init__(self, scene: Scene, sim: SimConfig, seed: int, render: bool = True, profile: bool = False) -> None:
+    def __init__(self, scene: Scene, sim: SimConfig, seed: int, render: bool = True, profile: bool = False,
+                 rig: RigConfig | None = None) -> None:
         self.scene, self.config = scene, sim
-        self.model = build_model(scene, sim, seed)
+        self.model = build_model(scene, sim, seed, rig)
         self.data = mujoco.MjData(self.model)
         imu_rng, range_rng, cam_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
         rate = sim.physics_rate_hz

@@ -132,7 +132,6 @@ class LogRun:
 def log_height_config() -> HeightConfig:
     """The estimator for a sonar log: no IMU (constant velocity), BarAlt as the odometry's z."""
     return HeightConfig(
-        rangefinder_offset_m=(0.0, 0.0, 0.0),  # SonAlt is already the sonar's distance
         kalman=HeightKalmanConfig(
             process="constant_velocity",
             range_std_m=0.025,  # MaxBotix LV/XL: 1 inch (2.54 cm) resolution
@@ -149,7 +148,7 @@ def run_height_on_log(source: CtunLog | str | Path, config: HeightConfig | None 
     than 0.3 m above the floor plane") here rejects sonar readings that disagree with it.
     """
     ctun = source if isinstance(source, CtunLog) else read_ctun_csv(source)
-    est = HeightEstimator(config or log_height_config())
+    est = HeightEstimator(config or log_height_config(), (0.0, 0.0, 0.0))  # SonAlt: the sonar's distance
     ts, hs = [], []
     for sample, baro, rpy in zip(ctun.samples, ctun.baro_alt_m, ctun.attitude_rad, strict=False):
         if math.isfinite(sample.t) and math.isfinite(baro):

@@ -17,8 +17,8 @@ import numpy as np
 
 from skyscout.config import Settings
 from skyscout.errors import InputError
-from skyscout.geometry import T_body_camera
 from skyscout.messages import GroundTruth, RgbdFrame
+from skyscout.rig import T_body_camera
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +64,7 @@ class BagFrames:
 
     def __init__(self, path: Path, settings: Settings, max_frames: int | None = None) -> None:
         self.path = path
-        self._T_bc = T_body_camera(settings.sim.camera.mount_offset_m)
+        self._T_bc = T_body_camera(settings.rig)
         self._times: list[float] = []
         self._poses: list[np.ndarray] = []
         self._stats: dict[str, Any] = {}

@@ -14,8 +14,8 @@ import numpy as np
 
 from skyscout.config import Settings
 from skyscout.flight import FlightResult, fly_waypoints
-from skyscout.geometry import T_body_camera
 from skyscout.messages import GroundTruth, Message, RgbdFrame
+from skyscout.rig import T_body_camera
 from skyscout.sim.scene import Scene
 
 
@@ -40,7 +40,7 @@ def fly_camera(
 
     Frames are consumed online (a 60 s flight at 640x480 is ~4 GB of frames, too much to keep).
     """
-    T_bc = T_body_camera(settings.sim.camera.mount_offset_m)
+    T_bc = T_body_camera(settings.rig)
 
     def on_messages(msgs: list[Message]) -> None:
         gt = msgs[-1]

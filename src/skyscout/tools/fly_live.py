@@ -402,7 +402,8 @@ def run_fly_live(settings: Settings, source: str, mission_name: str = "hover", *
     run = RunFolder(settings.run.runs_dir, "fly-live", settings)
     run.event(0.0, "start", source=source, mission=mission_name, connection=hw.mavlink.connection)
     try:
-        ap = autopilot or MavlinkAutopilot(hw.mavlink, clock=now)  # DISTANCE_SENSOR on the source's clock
+        ap = autopilot or MavlinkAutopilot(hw.mavlink, clock=now,  # DISTANCE_SENSOR on the source's clock
+                                           camera_position_m=settings.rig.camera.position_m)
     except BaseException as exc:  # noqa: BLE001 - the folder records why it ended, then the error goes on
         close_source()
         run.event(0.0, "error", detail=str(exc), type=type(exc).__name__)
