@@ -60,10 +60,19 @@ def test_wrap_angle_including_pi_keeps_plus_pi_and_is_the_fusion_filters_former_
     assert np.all((former > -math.pi) & (former <= math.pi))
 
 
-def test_camera_optical_frame_sits_at_the_mount_offset_looking_forward():
-    T = g.T_body_camera((0.10, 0.0, 0.05))
+def test_camera_optical_frame_sits_at_the_rig_mount_looking_forward():
+    from skyscout.rig import MountConfig, RigConfig, T_body_camera
+
+    T = T_body_camera(RigConfig(camera=MountConfig(position_m=(0.10, 0.0, 0.05))))
     assert np.array_equal(T[:3, 3], [0.10, 0.0, 0.05]) and np.array_equal(T[:3, :3], g.R_BODY_OPTICAL)
     assert np.allclose(T @ [0.0, 0.0, 2.0, 1.0], [2.10, 0.0, 0.05, 1.0])  # 2 m along the optical axis
+
+
+def test_yaw_of_a_pose_is_its_heading():
+    for yaw in (0.0, 0.5, -2.0, math.pi - 1e-9):
+        T = np.eye(4)
+        T[:3, :3] = g.euler_to_matrix(0.2, -0.1, yaw)
+        assert g.yaw_of(T) == pytest.approx(yaw, abs=1e-9)
 
 
 def test_enu_ned_is_an_involution_with_known_values():
