@@ -8,7 +8,7 @@ import numpy as np
 
 from skyscout.autopilot.config import AutopilotConfig
 from skyscout.autopilot.estimator import GRAVITY_M_S2
-from skyscout.geometry import cross3
+from skyscout.geometry import cross3, wrap_angle
 from skyscout.sim.config import VehicleConfig
 from skyscout.sim.vehicle import Mixer
 
@@ -66,7 +66,7 @@ class CascadedController:
         if self.yaw_setpoint_rad is None:
             self.yaw_setpoint_rad = yaw_target_rad
         step = math.radians(c.max_yaw_rate_deg_s) * dt
-        dyaw = (yaw_target_rad - self.yaw_setpoint_rad + math.pi) % (2 * math.pi) - math.pi
+        dyaw = float(wrap_angle(yaw_target_rad - self.yaw_setpoint_rad))
         self.yaw_setpoint_rad += float(np.clip(dyaw, -step, step))
         # desired attitude from thrust direction and yaw (Lee et al. 2010)
         z_d = force / np.linalg.norm(force)
