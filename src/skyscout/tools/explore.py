@@ -17,6 +17,7 @@ import resource
 import statistics
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -168,8 +169,9 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     from skyscout.slam.mapping import project_grid
 
     grid = project_grid(final_map) if final_map.tree.size() > 0 else None  # one projection for metrics and files
-    metrics = _metrics(scene, settings, estimator, use_height, flight, mission, stack, final_map, grid, recorder.log,
-                       recorder.height_err, wall_s, cpu_s)
+    flown = _Flown(scene, settings, flight, mission, stack, final_map, grid, recorder.log, recorder.height_err,
+                   wall_s, cpu_s)
+    metrics = _metrics(flown)
     _write_files(run, stack, mission, grid, final_map, recorder.log, gt_slice)  # write
     # after the flight: the final map re-assembly (full mode), the evaluation and the files, not in wall_time_s
     metrics["post_flight_s"] = time.perf_counter() - wall0 - wall_s
@@ -228,10 +230,31 @@ def _log_rerun(rr: Any, t: float, stack: NavStack, mission: Mission, log_: Missi
         rr.log_map(t, stack.map3d.occupied_centres())
 
 
-def _metrics(scene: Scene, settings: Settings, estimator: str, use_height: bool, flight: SimFlight,
-             mission: Mission, stack: NavStack, final_map: Any, grid: Any, log_: MissionLog,
-             height_err: list[float], wall_s: float, cpu_s: float) -> dict[str, Any]:
+@dataclass(frozen=True)
+class _Flown:
+    """Everything an explore run's evaluation reads, by name."""
+
+    scene: Scene
+    settings: Settings
+    flight: SimFlight
+    mission: Mission
+    stack: NavStack
+    final_map: Any  # OccupancyMap3D, maximum likelihood
+    grid: Any  # its 2-D projection (OccupancyGrid2D), None for an empty map
+    log: MissionLog
+    height_err: list[float]  # height block minus truth, m, while exploring and returning
+    wall_s: float
+    cpu_s: float
+
+
+def _metrics(f: _Flown) -> dict[str, Any]:
+    """metrics.json's object: the §5.1 map and pose figures, the mission's counters, compute time."""
     from skyscout.metrics.maps import compare_with_ground_truth, completeness
+
+    scene, settings, flight, mission, stack, final_map, grid, log_ = (f.scene, f.settings, f.flight, f.mission,
+                                                                      f.stack, f.final_map, f.grid, f.log)
+    estimator, use_height, height_err, wall_s, cpu_s = (stack.estimator, stack.use_height, f.height_err, f.wall_s,
+                                                        f.cpu_s)
 
     mc, m = settings.mission, settings.slam.mapping
     z = mc.takeoff_altitude_m
