@@ -214,8 +214,12 @@ class MavlinkAutopilot:
     """
 
     def __init__(self, config: MavlinkConfig, *, clock: Callable[[], float] = time.monotonic,
-                 connect: bool = True, camera_position_m: tuple[float, float, float] = (0.10, 0.0, 0.0)) -> None:
+                 connect: bool = True, camera_position_m: tuple[float, float, float] = (0.10, 0.0, 0.0),
+                 idle: Callable[[], None] | None = None) -> None:
         self.cfg = config
+        # called over and over while a command waits: a lock-stepped SITL only runs (and answers) while its
+        # physics is stepped, so the waits step it (skyscout.sitl)
+        self._idle = idle
         self.camera_position_m = np.asarray(camera_position_m, dtype=np.float64)  # rig.camera, body FLU
         self.url = check_connection_string(config.connection, config.allow_all_interfaces)
         self.clock = clock
@@ -291,8 +295,7 @@ class MavlinkAutopilot:
             self._thread = threading.Thread(target=self._io_loop, name="mavlink-io", daemon=True)
             self._thread.start()
         timeout = self.cfg.connect_timeout_s if timeout_s is None else timeout_s
-        with self._cv:
-            up = self._cv.wait_for(lambda: self._link_up, timeout)
+        up = self._wait_for(lambda: self._link_up, timeout)
         if not up:
             self.close()
             why = f" (last error: {self._open_error})" if self._open_error else ""
@@ -605,7 +608,8 @@ class MavlinkAutopilot:
         with self._cv:
             self._origin_wanted = True
             self._cv.notify_all()
-            ok = self._cv.wait_for(lambda: self._origin, timeout)
+        ok = self._wait_for(lambda: self._origin, timeout)
+        with self._cv:
             tries = self._origin_tries
         if not ok:
             raise AutopilotError(f"the EKF origin was not confirmed within {timeout:.0f} s (no GPS_GLOBAL_ORIGIN "
@@ -650,6 +654,21 @@ class MavlinkAutopilot:
             reason = "ready"
         return Readiness(link, origin, ekf, prearm, flags, reason)
 
+    def _wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` (wall clock) for ``predicate`` (read under the lock); with an ``idle`` hook,
+        call it between looks instead of sleeping."""
+        if self._idle is None:
+            with self._cv:
+                return self._cv.wait_for(predicate, timeout_s)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._cv:
+                if predicate():
+                    return True
+            if time.monotonic() >= deadline:
+                return False
+            self._idle()
+
     def wait_ready(self, timeout_s: float | None = None, keep_alive: Callable[[], None] | None = None) -> None:
         """Wait for the EKF flags and the pre-arm health bit. ``keep_alive`` is called about every 20 ms while
         waiting (it must keep sending poses: the EKF only becomes ready on external navigation)."""
@@ -663,8 +682,7 @@ class MavlinkAutopilot:
                 raise AutopilotError(f"vehicle not ready to arm after {timeout:.0f} s: {r.reason}")
             if keep_alive is not None:
                 keep_alive()
-            with self._cv:
-                self._cv.wait(0.02)
+            self._wait_for(lambda: False, 0.02)
 
     def prepare(self, keep_alive: Callable[[], None] | None = None) -> None:
         """The whole readiness sequence: origin, then EKF flags and pre-arm."""
@@ -686,9 +704,8 @@ class MavlinkAutopilot:
                 self._send("command_long_send", self.cfg.target_system, self.cfg.target_component, command,
                            confirmation, *p)
                 confirmation = min(confirmation + 1, 255)
+            got = self._wait_for(lambda: command in self._acks, min(1.0, max(0.0, deadline - time.monotonic())))
             with self._cv:
-                got = self._cv.wait_for(lambda: command in self._acks,
-                                        min(1.0, max(0.0, deadline - time.monotonic())))
                 result = self._acks.pop(command)[0] if got else None
             if result is not None and result != mav.MAV_RESULT_IN_PROGRESS:
                 return result
@@ -702,7 +719,7 @@ class MavlinkAutopilot:
         result = self.command(command, *params, what=what)
         if result != mav.MAV_RESULT_ACCEPTED:
             name = mav.enums["MAV_RESULT"][result].name if result in mav.enums["MAV_RESULT"] else str(result)
-            time.sleep(0.05)  # the STATUSTEXT explaining a refusal follows the ACK
+            self._wait_for(lambda: False, 0.05)  # the STATUSTEXT explaining a refusal follows the ACK
             text = self._last_text(since - 0.5)
             raise AutopilotError(f"{what} refused ({name})" + (f": autopilot says '{text}'" if text else "")
                                  + f"; readiness: {self.readiness().reason}")
@@ -714,8 +731,7 @@ class MavlinkAutopilot:
         mode = COPTER_MODES[name]
         self._require(mav.MAV_CMD_DO_SET_MODE, f"mode {name}", mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
         timeout = self.cfg.command_timeout_s if timeout_s is None else timeout_s
-        with self._cv:
-            if not self._cv.wait_for(lambda: self._custom_mode == mode, timeout):
+        if not self._wait_for(lambda: self._custom_mode == mode, timeout):
                 raise AutopilotError(f"mode {name} acknowledged but not shown in HEARTBEAT within {timeout:.1f} s")
 
     @property
@@ -734,8 +750,7 @@ class MavlinkAutopilot:
         if self.mode_name != "GUIDED":
             self.set_mode("GUIDED")
         self._require(mav.MAV_CMD_COMPONENT_ARM_DISARM, "arming", 1.0)
-        with self._cv:
-            if not self._cv.wait_for(lambda: self._armed, self.cfg.command_timeout_s):
+        if not self._wait_for(lambda: self._armed, self.cfg.command_timeout_s):
                 raise AutopilotError("arming acknowledged but the HEARTBEAT does not show the vehicle armed")
         self._phase = FlightMode.ARMED
 
@@ -786,8 +801,7 @@ class MavlinkAutopilot:
                                      "the RC transmitter")
             if keep_alive is not None:
                 keep_alive()
-            with self._cv:
-                self._cv.wait(0.02)
+            self._wait_for(lambda: False, 0.02)
 
     def send_vision_pose(self, pose: PoseEstimate) -> None:
         """External navigation: ODOMETRY or VISION_POSITION_ESTIMATE; lost, non-finite or stale poses are not
@@ -901,8 +915,8 @@ class MavlinkAutopilot:
         while True:
             self._send("param_request_read_send", self.cfg.target_system, self.cfg.target_component,
                        name.encode(), -1)
-            with self._cv:
-                if self._cv.wait_for(lambda: name in self._params, min(1.0, max(0.0, deadline - time.monotonic()))):
+            if self._wait_for(lambda: name in self._params, min(1.0, max(0.0, deadline - time.monotonic()))):
+                with self._cv:
                     return self._params[name][0]
             if time.monotonic() >= deadline:
                 raise AutopilotError(f"parameter {name}: no PARAM_VALUE within {timeout:.1f} s (does this firmware "
@@ -918,8 +932,8 @@ class MavlinkAutopilot:
         while True:
             self._send("param_set_send", self.cfg.target_system, self.cfg.target_component, name.encode(),
                        float(value), ptype)
-            with self._cv:
-                if self._cv.wait_for(lambda: name in self._params, min(1.0, max(0.0, deadline - time.monotonic()))):
+            if self._wait_for(lambda: name in self._params, min(1.0, max(0.0, deadline - time.monotonic()))):
+                with self._cv:
                     got = self._params[name][0]
                     if abs(got - float(value)) > 1e-4 * max(1.0, abs(float(value))):
                         raise AutopilotError(f"parameter {name}: set to {value} but the vehicle holds {got} "
