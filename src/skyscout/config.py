@@ -38,6 +38,14 @@ class FlyLiveConfig(_Block):
     mission_rate_hz: float = Field(20.0, gt=0.0, le=200.0)
     max_time_s: float = Field(900.0, gt=0.0)
 
+class SitlConfig(_Block):
+    """ArduPilot SITL on the simulator's physics (``--autopilot ardupilot``, ``hardware.sitl.*``)."""
+
+    # SITL paces its frames to the wall clock times this; lock-step holds it to the loop's pace anyway, so a
+    # high value lets the loop run as fast as it can (SITL's own timeouts are on its simulated clock)
+    speedup: float = Field(20.0, gt=0.0, le=1000.0)
+
+
 class HardwareConfig(_Block):
     """The hardware path's settings (``hardware.*``)."""
 
@@ -46,6 +54,7 @@ class HardwareConfig(_Block):
     realsense: RealsenseConfig = RealsenseConfig()
     replay: ReplayTopicsConfig = ReplayTopicsConfig()
     fly: FlyLiveConfig = FlyLiveConfig()
+    sitl: SitlConfig = SitlConfig()
 
 
 class RunConfig(_Block):

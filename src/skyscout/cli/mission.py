@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional, cast
+from typing import Annotated, Literal, Optional, cast
 
 import typer
 
@@ -19,6 +19,11 @@ def explore(
     rerun: Annotated[
         Optional[Path], typer.Option("--rerun", help="Also log the flight to FILE.rrd (viz extra).")
     ] = None,
+    autopilot: Annotated[str, typer.Option(help="'sim': the simulated flight controller; 'ardupilot': ArduPilot "
+                                                "SITL on the simulator's physics (docs/hardware.md).")] = "sim",
+    sitl_binary: Annotated[Optional[Path], typer.Option(
+        "--sitl-binary", help="ArduCopter SITL binary for --autopilot ardupilot (else $SKYSCOUT_SITL_BINARY).")]
+    = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     seed: SeedOpt = None,
@@ -30,9 +35,12 @@ def explore(
 
     if estimator not in ("full", "groundtruth"):
         raise InputError(f"--estimator must be 'full' or 'groundtruth', not '{estimator}'")
+    if autopilot not in ("sim", "ardupilot"):
+        raise InputError(f"--autopilot must be 'sim' or 'ardupilot', not '{autopilot}'")
     settings = settings_from(config, set_, seed)
     result = run_explore(scene, settings, estimator=cast(Estimator, estimator), use_height=not no_height,
-                         max_time_s=max_time, rerun_path=rerun)
+                         max_time_s=max_time, rerun_path=rerun,
+                         autopilot=cast(Literal["sim", "ardupilot"], autopilot), sitl_binary=sitl_binary)
     emit(result, as_json)
     if result["crashed"]:
         raise typer.Exit(1)

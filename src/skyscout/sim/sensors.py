@@ -23,6 +23,12 @@ class Imu:
         self.gyro_bias = np.zeros(3)
         self.accel_bias = np.zeros(3)
 
+    def true_values(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """The exact rates (rad/s) and specific force (m/s^2), body FLU, without noise or bias (what SITL's
+        own IMU simulation starts from)."""
+        return (data.sensordata[self._gyro_adr:self._gyro_adr + 3].copy(),
+                data.sensordata[self._accel_adr:self._accel_adr + 3].copy())
+
     def sample(self, data: mujoco.MjData, t: float) -> ImuSample:
         c, rng, sq = self._cfg, self._rng, math.sqrt(self._dt)
         self.gyro_bias += c.gyro_random_walk * sq * rng.standard_normal(3)

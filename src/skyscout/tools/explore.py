@@ -14,17 +14,19 @@ import logging
 import math
 import os
 import resource
+import socket
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from skyscout.config import Settings
-from skyscout.errors import SceneError
+from skyscout.errors import AutopilotError, SceneError
 from skyscout.flight import SimFlight, SimSource, SimVisionLink, groundtruth_vision
 from skyscout.geometry import matrix_to_euler, yaw_of
 from skyscout.loop import EverySteps, SensorStep, run_loop
@@ -84,9 +86,9 @@ class _ExploreRecorder:
     fusion's and the SLAM's), the height block's error, the 2-D coverage once a second, the progress line and
     the optional rerun views."""
 
-    def __init__(self, source: SimSource, stack: NavStack, mission: Mission, settings: Settings, gt_slice: Any,
-                 max_time_s: float, rr: Any = None) -> None:
-        self.source, self.stack, self.mission, self.rr, self.gt_slice = source, stack, mission, rr, gt_slice
+    def __init__(self, source: Any, stack: NavStack, mission_now: Callable[[], Mission | None], settings: Settings,
+                 gt_slice: Any, max_time_s: float, rr: Any = None) -> None:
+        self.source, self.stack, self.mission_now, self.rr, self.gt_slice = source, stack, mission_now, rr, gt_slice
         self.estimator = stack.estimator
         self.log = MissionLog()
         self.height_err: list[float] = []
@@ -103,7 +105,9 @@ class _ExploreRecorder:
         k = step.index
         if pose is None or k % self._every:
             return
-        stack, mission = self.stack, self.mission
+        stack, mission = self.stack, self.mission_now()
+        if mission is None:  # waiting for the vehicle to be ready
+            return
         T_true = self.source.truth().T_world_body
         self.log.append(**_record(step.t, T_true, pose, stack, self.estimator))
         h = stack.last_height
@@ -120,18 +124,130 @@ class _ExploreRecorder:
         self.progress.update(step.t, mission.phase.value, self.coverage)
 
 
+@dataclass
+class _Parts:
+    """The loop's parts for one flight controller, and what the evaluation needs of them."""
+
+    source: Any  # SensorSource
+    link: Any  # VisionLink
+    mission: Any  # LoopMission
+    schedule: EverySteps
+    sim: Any  # the Simulator (crash, time)
+    mission_now: Callable[[], Mission | None]  # the §5.2.2 mission once it exists
+    close: Callable[[], None]
+    extra: Callable[[], dict[str, Any]]  # metrics of the flight controller
+    autopilot: Any = None  # a MavlinkAutopilot (ArduPilot): landed after the loop if still armed
+
+
+def _sim_parts(scene: Scene, settings: Settings, run: RunFolder, stack: NavStack, max_time_s: float) -> _Parts:
+    """The simulated flight controller (autopilot/sim.py) on the simulator's physics."""
+    mc = settings.mission
+
+    def vision(gt: GroundTruth) -> PoseEstimate | None:
+        return stack.pose_for_autopilot(gt.t)
+
+    flight = SimFlight(scene, settings, run=run, render=True,
+                       vision=groundtruth_vision if stack.estimator == "groundtruth" else vision)
+    home = np.array([scene.spawn.x, scene.spawn.y, mc.takeoff_altitude_m])
+    mission = Mission(stack, flight.autopilot, mc, home, math.radians(scene.spawn.yaw_deg), on_event=run.event)
+    every = EverySteps(max(1, round(settings.sim.physics_rate_hz / 100.0)))  # the mission at 100 Hz
+    return _Parts(SimSource(flight, max_time_s), SimVisionLink(flight), mission, every, flight.sim,
+                  lambda: mission, flight.close, dict)
+
+
+def _ardupilot_parts(scene: Scene, settings: Settings, run: RunFolder, stack: NavStack, max_time_s: float,
+                     sitl_binary_path: Path | None) -> _Parts:
+    """ArduPilot SITL on the simulator's physics (JSON, lock-step), the pose as ODOMETRY over MAVLink, the
+    mission's commands as GUIDED targets: ArduPilot's EKF3, position controller and failsafes fly."""
+    from skyscout.autopilot import ardupilot_sitl as sitl
+    from skyscout.autopilot.mavlink import MavlinkAutopilot
+    from skyscout.autopilot.sitl_json import JsonPhysicsServer
+    from skyscout.tools.fly_live import ReadyGate
+
+    binary = sitl.sitl_binary(sitl_binary_path)
+    sitl.private_network()  # SITL binds sockets to all interfaces: give it (and us) loopback only
+    server = JsonPhysicsServer(port=0)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        mav_port = probe.getsockname()[1]
+    hw = settings.hardware
+    params = sitl.parameter_file(run.path, settings.sim.physics_rate_hz, settings.rig.camera.position_m,
+                                 hw.mavlink.position_source_z)
+    proc = sitl.SitlProcess(binary, run.path / "sitl", params, server.port, mav_port, hw.sitl.speedup)
+    source = sitl.SitlSource(scene, settings, server, max_time_s, check=proc.check)
+    mav_cfg = hw.mavlink.model_copy(update={"connection": f"udpin:127.0.0.1:{mav_port}"})
+    try:
+        ap = MavlinkAutopilot(mav_cfg, clock=lambda: source.t, camera_position_m=settings.rig.camera.position_m,
+                              idle=source.pump)
+    except BaseException:
+        proc.stop()
+        source.close()
+        server.close()
+        raise
+    mc = settings.mission
+    home = np.array([scene.spawn.x, scene.spawn.y, mc.takeoff_altitude_m])
+    made: list[Mission] = []
+
+    def make_mission() -> Mission:
+        made.append(Mission(stack, ap, mc, home, math.radians(scene.spawn.yaw_deg), on_event=run.event))
+        return made[0]
+
+    def vision(step: SensorStep) -> PoseEstimate | None:
+        if stack.estimator == "groundtruth":
+            return PoseEstimate(step.t, step.groundtruth.T_world_body) if step.groundtruth is not None else None
+        return stack.pose_for_autopilot(step.t)
+
+    gate = ReadyGate(ap, stack, settings, "explore", run, make_mission=make_mission, relative_clock=False)
+    every_frame = max(1, round(settings.sim.physics_rate_hz / settings.sim.camera.rate_hz))
+    sockets = {"interfaces": sitl.network_interfaces()}
+
+    def close() -> None:
+        sockets["listening"] = sitl.listening_sockets()  # SITL's and ours, before they close
+        ap.close()
+        proc.stop()
+        source.close()
+        server.close()
+
+    def extra() -> dict[str, Any]:
+        st = ap.stats
+        texts = [e.detail for e in ap.event_log if e.kind == "statustext"]
+        return {"autopilot": "ardupilot", "ekf_failsafes": st.ekf_failsafes,
+                "ekf_lane_switches": sum("lane switch" in t.lower() for t in texts),
+                "statustexts": st.statustexts, "vision_losses": st.vision_losses, "link_losses": st.link_losses,
+                "sitl_frames": server.frames, "sitl_frames_resent": server.resent, "sitl_restarts": server.restarts,
+                "frames_stepped_while_waiting": source.pumped, "network_interfaces": sockets["interfaces"],
+                "listening_sockets": sockets.get("listening")}
+
+    def mission_now() -> Mission | None:
+        return made[0] if made else None
+
+    ap.set_origin()
+    return _Parts(source, sitl.MavlinkVisionLink(ap, every_frame, vision), gate,
+                  EverySteps(max(1, round(settings.sim.physics_rate_hz / 100.0))), source.sim, mission_now, close,
+                  extra, autopilot=ap)
+
+
 def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "full", use_height: bool = True,
-                max_time_s: float = 600.0, rerun_path: Path | None = None, report: bool = True) -> dict[str, Any]:
-    """Fly the mission; return ``metrics.json``'s object (also written into ``runs/explore-<UTC>/``)."""
+                max_time_s: float = 600.0, rerun_path: Path | None = None, report: bool = True,
+                autopilot: Literal["sim", "ardupilot"] = "sim", sitl_binary: Path | None = None) -> dict[str, Any]:
+    """Fly the mission; return ``metrics.json``'s object (also written into ``runs/explore-<UTC>/``).
+
+    ``autopilot``: the simulated flight controller, or ArduPilot SITL on the simulator's physics
+    (``sitl_binary``, else $SKYSCOUT_SITL_BINARY)."""
     scene = load_scene(scene_name)
     mc = settings.mission
     check_takeoff(scene, mc.takeoff_altitude_m, settings.planning.vff.vehicle_radius_m)
+    if autopilot == "ardupilot":
+        from skyscout.autopilot.ardupilot_sitl import sitl_binary as find_binary
+
+        find_binary(sitl_binary)  # a missing binary fails before a run folder exists
     sim_cfg = settings.sim.model_copy(update={"camera": settings.sim.camera.model_copy(
         update={"rate_hz": mc.camera_rate_hz})})  # the mission's camera rate (see MissionConfig)
     settings = settings.model_copy(update={"autopilot": settings.autopilot.model_copy(
         update={"max_speed_m_s": mc.speed_m_s}), "sim": sim_cfg})  # the documented speed limit of the mission
     run = RunFolder(settings.run.runs_dir, "explore", settings)
-    run.event(0.0, "start", scene=scene.name, seed=settings.run.seed, estimator=estimator, height_block=use_height)
+    run.event(0.0, "start", scene=scene.name, seed=settings.run.seed, estimator=estimator, height_block=use_height,
+              autopilot=autopilot)
     stack = NavStack(settings, estimator=estimator, use_height=use_height)
     from skyscout.explore.frontiers import warmup
     from skyscout.planning.route import warmup as warmup_route
@@ -143,24 +259,25 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
         from skyscout.report.rerun_log import open_rerun
 
         rr = open_rerun(rerun_path)
-
-    def vision(gt: GroundTruth) -> PoseEstimate | None:
-        return stack.pose_for_autopilot(gt.t)
-
-    flight = SimFlight(scene, settings, run=run, render=True,
-                       vision=groundtruth_vision if estimator == "groundtruth" else vision)
-    home = np.array([scene.spawn.x, scene.spawn.y, mc.takeoff_altitude_m])
-    mission = Mission(stack, flight.autopilot, mc, home, math.radians(scene.spawn.yaw_deg), on_event=run.event)
+    parts = (_sim_parts(scene, settings, run, stack, max_time_s) if autopilot == "sim"
+             else _ardupilot_parts(scene, settings, run, stack, max_time_s, sitl_binary))
     gt_slice = occupancy_grid(scene, mc.takeoff_altitude_m, settings.slam.mapping.resolution_m)
-    source = SimSource(flight, max_time_s)
-    recorder = _ExploreRecorder(source, stack, mission, settings, gt_slice, max_time_s, rr)
+    recorder = _ExploreRecorder(parts.source, stack, parts.mission_now, settings, gt_slice, max_time_s, rr)
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    try:  # fly: the mission at 100 Hz of the physics steps
-        run_loop(source, stack, link=SimVisionLink(flight), mission=mission,
-                 schedule=EverySteps(max(1, round(settings.sim.physics_rate_hz / 100.0))), recorder=recorder)
+    try:  # fly
+        run_loop(parts.source, stack, link=parts.link, mission=parts.mission, schedule=parts.schedule,
+                 recorder=recorder)
+        ap = parts.autopilot
+        if ap is not None and ap.state().armed and parts.sim.crash is None:  # time is up while flying: land
+            log.info("mission over while armed: LAND")
+            ap.land()
+            ap.wait_disarmed()
     finally:
         recorder.progress.close()
-        flight.close()
+        if parts.autopilot is not None:
+            for e in parts.autopilot.event_log:
+                run.event(e.t, e.kind, detail=e.detail)  # ArduPilot's modes, STATUSTEXTs, failsafes
+        parts.close()
         if rr is not None:
             rr.close()
     wall_s = time.perf_counter() - wall0
@@ -169,9 +286,12 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     from skyscout.slam.mapping import project_grid
 
     grid = project_grid(final_map) if final_map.tree.size() > 0 else None  # one projection for metrics and files
-    flown = _Flown(scene, settings, flight, mission, stack, final_map, grid, recorder.log, recorder.height_err,
+    mission = parts.mission_now()
+    if mission is None:
+        raise AutopilotError("the vehicle never became ready: no mission was flown (events.jsonl has why)")
+    flown = _Flown(scene, settings, parts.sim, mission, stack, final_map, grid, recorder.log, recorder.height_err,
                    wall_s, cpu_s)
-    metrics = _metrics(flown)
+    metrics = {**_metrics(flown), **parts.extra()}
     _write_files(run, stack, mission, grid, final_map, recorder.log, gt_slice)  # write
     # after the flight: the final map re-assembly (full mode), the evaluation and the files, not in wall_time_s
     metrics["post_flight_s"] = time.perf_counter() - wall0 - wall_s
@@ -236,7 +356,7 @@ class _Flown:
 
     scene: Scene
     settings: Settings
-    flight: SimFlight
+    sim: Any  # the Simulator: crash, flight time
     mission: Mission
     stack: NavStack
     final_map: Any  # OccupancyMap3D, maximum likelihood
@@ -251,8 +371,8 @@ def _metrics(f: _Flown) -> dict[str, Any]:
     """metrics.json's object: the §5.1 map and pose figures, the mission's counters, compute time."""
     from skyscout.metrics.maps import compare_with_ground_truth, completeness
 
-    scene, settings, flight, mission, stack, final_map, grid, log_ = (f.scene, f.settings, f.flight, f.mission,
-                                                                      f.stack, f.final_map, f.grid, f.log)
+    scene, settings, sim_, mission, stack, final_map, grid, log_ = (f.scene, f.settings, f.sim, f.mission,
+                                                                    f.stack, f.final_map, f.grid, f.log)
     estimator, use_height, height_err, wall_s, cpu_s = (stack.estimator, stack.use_height, f.height_err, f.wall_s,
                                                         f.cpu_s)
 
@@ -283,7 +403,7 @@ def _metrics(f: _Flown) -> dict[str, Any]:
     blocks: dict[str, list[float]] = {}
     for _, name, ms in stack.timings:
         blocks.setdefault(name, []).append(ms)
-    crash = flight.sim.crash
+    crash = sim_.crash
     done = c.explore_done_s
     return {
         "scene": scene.name,
@@ -305,7 +425,7 @@ def _metrics(f: _Flown) -> dict[str, Any]:
         "block_ms_p95": {k: float(np.percentile(v, 95)) for k, v in sorted(blocks.items())},
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "cpu_percent": 100.0 * cpu_s / wall_s if wall_s > 0 else None,
-        "flight_time_s": flight.t,
+        "flight_time_s": sim_.t,
         "wall_time_s": wall_s,
         "mission_phase": mission.phase.value,
         "returned_home": mission.phase == Phase.DONE and c.explore_done_s is not None,
@@ -319,7 +439,7 @@ def _metrics(f: _Flown) -> dict[str, Any]:
         "goals_unreachable_on_way": c.unreachable_on_way,
         "goal_timeouts": c.goal_timeouts,
         "reactive_stops": c.reactive_stops,
-        "reactive_stops_per_min": 60.0 * c.reactive_stops / flight.t if flight.t > 0 else None,
+        "reactive_stops_per_min": 60.0 * c.reactive_stops / sim_.t if sim_.t > 0 else None,
         "stalls": stack.vff.stats.stalls,
         "escapes": stack.vff.stats.escapes,
         "odometry_losses": c.odometry_losses,

@@ -323,8 +323,11 @@ class ReadyGate:
     within ``hardware.mavlink.ready_timeout_s`` of wall time from the first step raises AutopilotError."""
 
     def __init__(self, autopilot: Any, stack: NavStack, settings: Settings, mission_name: str,
-                 run: RunFolder) -> None:
+                 run: RunFolder, *, make_mission: Callable[[], Any] | None = None,
+                 relative_clock: bool = True) -> None:
         self.ap, self.stack, self.settings, self.name, self.run = autopilot, stack, settings, mission_name, run
+        self._make = make_mission or (lambda: _make_mission(mission_name, stack, autopilot, settings))
+        self._relative = relative_clock  # the mission's clock starts when ready (else: the source's)
         self.mission: Any = None
         self.ready_since: float | None = None
         self.armed_ever = False
@@ -344,7 +347,7 @@ class ReadyGate:
             return
         assert self.ready_since is not None  # the mission starts when the vehicle is ready
         try:
-            self.mission.step(t - self.ready_since, position_m, yaw_rad, lost)  # the mission's clock
+            self.mission.step(t - self.ready_since if self._relative else t, position_m, yaw_rad, lost)
         except AutopilotError as exc:
             self.error = str(exc)
             log.error("mission stopped: %s", exc)
@@ -362,7 +365,7 @@ class ReadyGate:
         r = self.ap.readiness()
         if r.ready:
             self.ready_since = t
-            self.mission = _make_mission(self.name, self.stack, self.ap, self.settings)
+            self.mission = self._make()
             self.run.event(t, "ready")
             log.info("vehicle ready after %.1f s: starting the %s mission", now - self._first_wall, self.name)
         elif now - self._first_wall > timeout_s:

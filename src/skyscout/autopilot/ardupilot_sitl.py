@@ -1,0 +1,256 @@
+"""ArduPilot SITL as the simulator's flight controller: MuJoCo is SITL's physics (``--model JSON``).
+
+``SitlSource`` is the loop's sensor source (skyscout.loop): each SITL servo frame sets the MuJoCo vehicle's
+motors (``sitl_json.motor_thrusts_n``), steps the physics once, answers SITL with the vehicle's state and
+yields the step's sensor messages; SITL and MuJoCo advance in lock-step. ``MavlinkVisionLink`` sends the
+NavStack's pose as ODOMETRY through the same ``MavlinkAutopilot`` that flies a real vehicle, whose waits
+step the physics (its ``idle`` hook is ``SitlSource.pump``) so a blocking command never stalls SITL.
+
+``SitlProcess`` starts the SITL binary as a child with the package's parameter file (``sitl_copter.parm``
+plus the external-navigation set of ``autopilot-setup``) and stops it on every exit path. SITL binds some UDP
+sockets to all interfaces (its RC input, its JSON socket) with no option against it, so the run first moves
+this process into a private network namespace that has only loopback (``private_network``): nothing SITL or
+skyscout opens there can be reached from outside.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import errno
+import fcntl
+import logging
+import os
+import socket
+import struct
+import subprocess
+from collections import deque
+from collections.abc import Callable, Iterator
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from skyscout.autopilot.params import ardupilot_parameters
+from skyscout.autopilot.sitl_json import JsonPhysicsServer, motor_thrusts_n, physics_state
+from skyscout.errors import AutopilotError, InputError
+from skyscout.loop import SensorStep
+from skyscout.messages import GroundTruth, PoseEstimate
+from skyscout.sim.scene import Scene
+from skyscout.sim.world import Simulator
+
+log = logging.getLogger(__name__)
+
+SITL_BINARY_ENV = "SKYSCOUT_SITL_BINARY"
+_CLONE_NEWNET = 0x40000000
+_CLONE_NEWUSER = 0x10000000
+_SIOCGIFFLAGS, _SIOCSIFFLAGS, _IFF_UP = 0x8913, 0x8914, 0x1
+
+
+# --- the private network -----------------------------------------------------------------------------------
+
+
+def private_network() -> None:
+    """Move this process (its calling thread and every thread and child started later) into a new network
+    namespace with only loopback, and bring loopback up. As root directly; otherwise through a user namespace.
+    AutopilotError when the kernel refuses both (say how to allow it)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.unshare(_CLONE_NEWNET) != 0:
+        err = ctypes.get_errno()
+        uid, gid = os.getuid(), os.getgid()
+        if err != errno.EPERM or libc.unshare(_CLONE_NEWUSER | _CLONE_NEWNET) != 0:
+            raise AutopilotError("cannot make a private network namespace for SITL (unshare: "
+                                 f"{os.strerror(ctypes.get_errno() or err)}): run as root, or allow unprivileged "
+                                 "user namespaces (sysctl kernel.unprivileged_userns_clone=1)")
+        Path("/proc/self/setgroups").write_text("deny")
+        Path("/proc/self/uid_map").write_text(f"0 {uid} 1")
+        Path("/proc/self/gid_map").write_text(f"0 {gid} 1")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        req = struct.pack("16sH", b"lo", 0)
+        flags = struct.unpack("16sH", fcntl.ioctl(s.fileno(), _SIOCGIFFLAGS, req)[:18])[1]
+        fcntl.ioctl(s.fileno(), _SIOCSIFFLAGS, struct.pack("16sH", b"lo", flags | _IFF_UP))
+
+
+def network_interfaces() -> list[str]:
+    """The network interfaces of this process's namespace (``/proc/net/dev``)."""
+    lines = Path("/proc/net/dev").read_text().splitlines()[2:]
+    return sorted(line.split(":")[0].strip() for line in lines)
+
+
+def listening_sockets() -> list[str]:
+    """``proto address:port`` of every listening TCP socket and bound UDP socket in this namespace."""
+    out = []
+    for proto in ("tcp", "udp", "tcp6", "udp6"):
+        path = Path("/proc/net") / proto
+        if not path.exists():
+            continue
+        for line in path.read_text().splitlines()[1:]:
+            f = line.split()
+            if proto.startswith("tcp") and f[3] != "0A":  # 0A: LISTEN
+                continue
+            host, port = f[1].split(":")
+            if len(host) == 8:
+                addr = socket.inet_ntop(socket.AF_INET, bytes.fromhex(host)[::-1])
+            else:
+                addr = socket.inet_ntop(socket.AF_INET6, b"".join(bytes.fromhex(host[i:i + 8])[::-1]
+                                                                  for i in range(0, 32, 8)))
+            out.append(f"{proto} {addr}:{int(port, 16)}")
+    return sorted(set(out))
+
+
+# --- the SITL process --------------------------------------------------------------------------------------
+
+
+def sitl_binary(path: str | Path | None) -> Path:
+    """The SITL binary: ``path``, else $SKYSCOUT_SITL_BINARY; InputError when missing or not executable."""
+    given = path or os.environ.get(SITL_BINARY_ENV)
+    if not given:
+        raise InputError(f"--autopilot ardupilot needs the SITL binary: give --sitl-binary PATH or set "
+                         f"{SITL_BINARY_ENV} (ArduCopter built for the sitl board, e.g. build/sitl/bin/arducopter)")
+    p = Path(given).expanduser()
+    if not p.is_file() or not os.access(p, os.X_OK):
+        raise InputError(f"SITL binary {p}: no such executable file")
+    return p
+
+
+def parameter_file(folder: Path, physics_rate_hz: float, camera_position_m: tuple[float, float, float],
+                   position_source_z: str) -> Path:
+    """The run's SITL defaults: the package's ``sitl_copter.parm``, SIM_RATE_HZ = the physics rate, and the
+    external-navigation parameters ``autopilot-setup`` writes on a real vehicle."""
+    base = resources.files("skyscout.autopilot").joinpath("sitl_copter.parm").read_text()
+    lines = [base.rstrip(), f"SIM_RATE_HZ {int(round(physics_rate_hz))}"]
+    for p in ardupilot_parameters("ODOMETRY", camera_position_m, position_source_z):  # type: ignore[arg-type]
+        lines.append(f"{p.name} {p.value:g}")
+    path = folder / "sitl.parm"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+class SitlProcess:
+    """ArduCopter SITL as a child process on the JSON physics backend, its MAVLink serial0 a UDP client of
+    ``mavlink_port`` on loopback; its output goes to ``folder/sitl.log``."""
+
+    def __init__(self, binary: Path, folder: Path, params: Path, physics_port: int, mavlink_port: int,
+                 speedup: float) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        self.log_path = folder / "sitl.log"
+        cmd = [str(binary), "--model", "JSON:127.0.0.1", "--sim-address", "127.0.0.1",
+               "--sim-port-out", str(physics_port), "--speedup", f"{speedup:g}", "--defaults", str(params),
+               "-I0", "-w", "--serial0", f"udpclient:127.0.0.1:{mavlink_port}", "--home", "51.4779,-0.0015,0,0"]
+        self._log = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
+        try:
+            self.proc = subprocess.Popen(cmd, cwd=folder, stdout=self._log, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL)
+        except OSError as exc:
+            self._log.close()
+            raise InputError(f"cannot start SITL {binary}: {exc}") from None
+        log.info("SITL started (pid %d): %s", self.proc.pid, " ".join(cmd))
+
+    def check(self) -> None:
+        """AutopilotError naming SITL's last output when it has exited."""
+        code = self.proc.poll()
+        if code is not None:
+            tail = self.log_path.read_text(errors="replace")[-600:]
+            raise AutopilotError(f"SITL exited with code {code}: {tail.strip()}")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        self._log.close()
+
+
+# --- the loop's parts --------------------------------------------------------------------------------------
+
+
+class SitlSource:
+    """The simulator stepped by SITL's frames, as a ``SensorSource``: one step per frame until ``max_time_s``;
+    it stops after a crash. ``pump`` steps one frame while the loop waits for the autopilot (kept, yielded
+    next). ``frame_timeout_s`` without a frame (wall clock) is an AutopilotError."""
+
+    def __init__(self, scene: Scene, settings: object, server: JsonPhysicsServer, max_time_s: float, *,
+                 render: bool = True, thrust_expo: float = 0.0, frame_timeout_s: float = 10.0,
+                 check: Callable[[], None] | None = None) -> None:
+        from skyscout.config import Settings
+
+        assert isinstance(settings, Settings)
+        self.settings = settings
+        self.sim = Simulator(scene, settings.sim, settings.run.seed, render=render, rig=settings.rig)
+        self.server, self.max_time_s = server, max_time_s
+        self.thrust_expo, self.frame_timeout_s = thrust_expo, frame_timeout_s
+        self._check = check
+        self.home_enu_m = np.array([scene.spawn.x, scene.spawn.y, 0.0])  # SITL's home: the take-off point
+        self._pending: deque[SensorStep] = deque()
+        self._gt: GroundTruth | None = None
+        self.pumped = 0
+
+    @property
+    def t(self) -> float:
+        return self.sim.t
+
+    def _frame(self, timeout_s: float) -> SensorStep | None:
+        frame = self.server.receive(timeout_s)
+        if frame is None:
+            return None
+        rate = self.settings.sim.physics_rate_hz
+        if abs(frame.frame_rate_hz - rate) > 0.5:
+            raise AutopilotError(f"SITL runs its physics at {frame.frame_rate_hz} Hz, the simulator at {rate:g} Hz: "
+                                 "set SIM_RATE_HZ to sim.physics_rate_hz")
+        v = self.settings.sim.vehicle
+        msgs = self.sim.step(motor_thrusts_n(frame.pwm_us, v.max_thrust_per_motor_n, self.thrust_expo))
+        gt = self.sim.ground_truth()
+        gyro, accel = self.sim.imu.true_values(self.sim.data)
+        self.server.reply(physics_state(gt.t, gt.T_world_body, gt.velocity_m_s, gyro, accel, self.home_enu_m,
+                                        self.sim.rangefinder.true_range_m(self.sim.data)))
+        self._gt = gt
+        return SensorStep(gt.t, self.sim.step_index, tuple(msgs), gt)
+
+    def pump(self) -> None:
+        """One physics frame if SITL sent one within 2 ms (MavlinkAutopilot's idle hook)."""
+        step = self._frame(0.002)
+        if step is not None:
+            self._pending.append(step)
+            self.pumped += 1
+        elif self._check is not None:
+            self._check()
+
+    def __iter__(self) -> Iterator[SensorStep]:
+        while self.sim.t < self.max_time_s:
+            if self._pending:
+                yield self._pending.popleft()
+                continue
+            step = self._frame(self.frame_timeout_s)
+            if step is None:
+                if self._check is not None:
+                    self._check()
+                raise AutopilotError(f"SITL sent no physics frame for {self.frame_timeout_s:g} s")
+            yield step
+
+    def truth(self) -> GroundTruth:
+        return self._gt if self._gt is not None else self.sim.ground_truth()
+
+    @property
+    def stopped(self) -> str | None:
+        crash = self.sim.crash
+        return None if crash is None else f"crash: {crash.reason}"
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+class MavlinkVisionLink:
+    """The vision link to ArduPilot: on every ``every``-th step (the camera rate) ``vision(step)`` (the
+    NavStack's pose, or the truth for the groundtruth estimator; None is never sent) as ODOMETRY."""
+
+    def __init__(self, autopilot: object, every: int, vision: Callable[[SensorStep], PoseEstimate | None]) -> None:
+        self.ap, self.every, self.vision = autopilot, every, vision
+
+    def send(self, step: SensorStep, stack: object) -> None:
+        if step.index % self.every:
+            return
+        pose = self.vision(step)
+        if pose is not None:
+            self.ap.send_vision_pose(pose)  # type: ignore[attr-defined]
