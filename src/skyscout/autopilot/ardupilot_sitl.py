@@ -131,6 +131,7 @@ class SitlProcess:
 
     def __init__(self, binary: Path, folder: Path, params: Path, physics_port: int, mavlink_port: int,
                  speedup: float) -> None:
+        params, folder = params.resolve(), folder.resolve()
         folder.mkdir(parents=True, exist_ok=True)
         self.log_path = folder / "sitl.log"
         cmd = [str(binary), "--model", "JSON:127.0.0.1", "--sim-address", "127.0.0.1",

@@ -243,6 +243,8 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
         find_binary(sitl_binary)  # a missing binary fails before a run folder exists
     sim_cfg = settings.sim.model_copy(update={"camera": settings.sim.camera.model_copy(
         update={"rate_hz": mc.camera_rate_hz})})  # the mission's camera rate (see MissionConfig)
+    if autopilot == "ardupilot":  # the physics at SITL's frame rate (lock-step: one MuJoCo step per frame)
+        sim_cfg = sim_cfg.model_copy(update={"physics_rate_hz": float(settings.hardware.sitl.rate_hz)})
     settings = settings.model_copy(update={"autopilot": settings.autopilot.model_copy(
         update={"max_speed_m_s": mc.speed_m_s}), "sim": sim_cfg})  # the documented speed limit of the mission
     run = RunFolder(settings.run.runs_dir, "explore", settings)
