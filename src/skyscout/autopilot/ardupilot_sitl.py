@@ -20,13 +20,16 @@ import errno
 import fcntl
 import logging
 import os
+import signal
 import socket
 import struct
 import subprocess
 from collections import deque
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -125,6 +128,11 @@ def parameter_file(folder: Path, physics_rate_hz: float, camera_position_m: tupl
     return path
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when skyscout dies, even by SIGKILL (prctl PR_SET_PDEATHSIG)."""
+    ctypes.CDLL(None).prctl(1, signal.SIGTERM)
+
+
 class SitlProcess:
     """ArduCopter SITL as a child process on the JSON physics backend, its MAVLink serial0 a UDP client of
     ``mavlink_port`` on loopback; its output goes to ``folder/sitl.log``."""
@@ -140,7 +148,7 @@ class SitlProcess:
         self._log = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
         try:
             self.proc = subprocess.Popen(cmd, cwd=folder, stdout=self._log, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL)
+                                         stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         except OSError as exc:
             self._log.close()
             raise InputError(f"cannot start SITL {binary}: {exc}") from None
@@ -255,3 +263,67 @@ class MavlinkVisionLink:
         pose = self.vision(step)
         if pose is not None:
             self.ap.send_vision_pose(pose)  # type: ignore[attr-defined]
+
+
+@dataclass
+class SitlFlight:
+    """A running SITL flight: the loop's source and vision link, the MavlinkAutopilot the mission commands."""
+
+    source: SitlSource
+    link: MavlinkVisionLink
+    autopilot: Any  # MavlinkAutopilot
+    process: SitlProcess
+    server: JsonPhysicsServer
+    interfaces: list[str]
+    listening: list[str] | None = None
+
+    def close(self) -> None:
+        """Stop everything (the listening sockets are noted first: SITL's and skyscout's, for the metrics)."""
+        self.listening = listening_sockets()
+        self.autopilot.close()
+        self.process.stop()
+        self.source.close()
+        self.server.close()
+
+    def metrics(self) -> dict[str, Any]:
+        """What an ArduPilot run adds to metrics.json."""
+        st = self.autopilot.stats
+        texts = [e.detail for e in self.autopilot.event_log if e.kind == "statustext"]
+        return {"autopilot": "ardupilot", "ekf_failsafes": st.ekf_failsafes,
+                "ekf_lane_switches": sum("lane switch" in t.lower() for t in texts),
+                "statustexts": st.statustexts, "vision_losses": st.vision_losses, "link_losses": st.link_losses,
+                "sitl_frames": self.server.frames, "sitl_frames_resent": self.server.resent,
+                "sitl_restarts": self.server.restarts, "frames_stepped_while_waiting": self.source.pumped,
+                "network_interfaces": self.interfaces, "listening_sockets": self.listening}
+
+
+def start_sitl_flight(scene: Scene, settings: Any, folder: Path, max_time_s: float, binary: Path | None,
+                      vision: Callable[[SensorStep], PoseEstimate | None]) -> SitlFlight:
+    """Private network, the physics server, SITL (``binary`` or $SKYSCOUT_SITL_BINARY) with the run's parameter
+    file in ``folder``, the simulator stepped by SITL, the MAVLink link connected and the EKF origin set.
+    ``settings.sim.physics_rate_hz`` must be SITL's frame rate (``hardware.sitl.rate_hz``)."""
+    from skyscout.autopilot.mavlink import MavlinkAutopilot
+
+    path = sitl_binary(binary)
+    private_network()  # SITL binds sockets to all interfaces: give it (and us) loopback only
+    server = JsonPhysicsServer(port=0)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        mav_port = probe.getsockname()[1]
+    hw = settings.hardware
+    params = parameter_file(folder, settings.sim.physics_rate_hz, settings.rig.camera.position_m,
+                            hw.mavlink.position_source_z)
+    proc = SitlProcess(path, folder / "sitl", params, server.port, mav_port, hw.sitl.speedup)
+    source = SitlSource(scene, settings, server, max_time_s, check=proc.check)
+    mav_cfg = hw.mavlink.model_copy(update={"connection": f"udpin:127.0.0.1:{mav_port}"})
+    try:
+        ap = MavlinkAutopilot(mav_cfg, clock=lambda: source.t, camera_position_m=settings.rig.camera.position_m,
+                              idle=source.pump)
+        ap.set_origin()
+    except BaseException:
+        proc.stop()
+        source.close()
+        server.close()
+        raise
+    every = max(1, round(settings.sim.physics_rate_hz / settings.sim.camera.rate_hz))
+    return SitlFlight(source, MavlinkVisionLink(ap, every, vision), ap, proc, server, network_interfaces())

@@ -14,7 +14,6 @@ import logging
 import math
 import os
 import resource
-import socket
 import statistics
 import sys
 import time
@@ -159,72 +158,26 @@ def _ardupilot_parts(scene: Scene, settings: Settings, run: RunFolder, stack: Na
                      sitl_binary_path: Path | None) -> _Parts:
     """ArduPilot SITL on the simulator's physics (JSON, lock-step), the pose as ODOMETRY over MAVLink, the
     mission's commands as GUIDED targets: ArduPilot's EKF3, position controller and failsafes fly."""
-    from skyscout.autopilot import ardupilot_sitl as sitl
-    from skyscout.autopilot.mavlink import MavlinkAutopilot
-    from skyscout.autopilot.sitl_json import JsonPhysicsServer
+    from skyscout.autopilot.ardupilot_sitl import start_sitl_flight
     from skyscout.tools.fly_live import ReadyGate
-
-    binary = sitl.sitl_binary(sitl_binary_path)
-    sitl.private_network()  # SITL binds sockets to all interfaces: give it (and us) loopback only
-    server = JsonPhysicsServer(port=0)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        mav_port = probe.getsockname()[1]
-    hw = settings.hardware
-    params = sitl.parameter_file(run.path, settings.sim.physics_rate_hz, settings.rig.camera.position_m,
-                                 hw.mavlink.position_source_z)
-    proc = sitl.SitlProcess(binary, run.path / "sitl", params, server.port, mav_port, hw.sitl.speedup)
-    source = sitl.SitlSource(scene, settings, server, max_time_s, check=proc.check)
-    mav_cfg = hw.mavlink.model_copy(update={"connection": f"udpin:127.0.0.1:{mav_port}"})
-    try:
-        ap = MavlinkAutopilot(mav_cfg, clock=lambda: source.t, camera_position_m=settings.rig.camera.position_m,
-                              idle=source.pump)
-    except BaseException:
-        proc.stop()
-        source.close()
-        server.close()
-        raise
-    mc = settings.mission
-    home = np.array([scene.spawn.x, scene.spawn.y, mc.takeoff_altitude_m])
-    made: list[Mission] = []
-
-    def make_mission() -> Mission:
-        made.append(Mission(stack, ap, mc, home, math.radians(scene.spawn.yaw_deg), on_event=run.event))
-        return made[0]
 
     def vision(step: SensorStep) -> PoseEstimate | None:
         if stack.estimator == "groundtruth":
             return PoseEstimate(step.t, step.groundtruth.T_world_body) if step.groundtruth is not None else None
         return stack.pose_for_autopilot(step.t)
 
-    gate = ReadyGate(ap, stack, settings, "explore", run, make_mission=make_mission, relative_clock=False)
-    every_frame = max(1, round(settings.sim.physics_rate_hz / settings.sim.camera.rate_hz))
-    sockets = {"interfaces": sitl.network_interfaces()}
+    sf = start_sitl_flight(scene, settings, run.path, max_time_s, sitl_binary_path, vision)
+    mc = settings.mission
+    home = np.array([scene.spawn.x, scene.spawn.y, mc.takeoff_altitude_m])
+    made: list[Mission] = []
 
-    def close() -> None:
-        sockets["listening"] = sitl.listening_sockets()  # SITL's and ours, before they close
-        ap.close()
-        proc.stop()
-        source.close()
-        server.close()
+    def make_mission() -> Mission:
+        made.append(Mission(stack, sf.autopilot, mc, home, math.radians(scene.spawn.yaw_deg), on_event=run.event))
+        return made[0]
 
-    def extra() -> dict[str, Any]:
-        st = ap.stats
-        texts = [e.detail for e in ap.event_log if e.kind == "statustext"]
-        return {"autopilot": "ardupilot", "ekf_failsafes": st.ekf_failsafes,
-                "ekf_lane_switches": sum("lane switch" in t.lower() for t in texts),
-                "statustexts": st.statustexts, "vision_losses": st.vision_losses, "link_losses": st.link_losses,
-                "sitl_frames": server.frames, "sitl_frames_resent": server.resent, "sitl_restarts": server.restarts,
-                "frames_stepped_while_waiting": source.pumped, "network_interfaces": sockets["interfaces"],
-                "listening_sockets": sockets.get("listening")}
-
-    def mission_now() -> Mission | None:
-        return made[0] if made else None
-
-    ap.set_origin()
-    return _Parts(source, sitl.MavlinkVisionLink(ap, every_frame, vision), gate,
-                  EverySteps(max(1, round(settings.sim.physics_rate_hz / 100.0))), source.sim, mission_now, close,
-                  extra, autopilot=ap)
+    gate = ReadyGate(sf.autopilot, stack, settings, "explore", run, make_mission=make_mission, relative_clock=False)
+    return _Parts(sf.source, sf.link, gate, EverySteps(max(1, round(settings.sim.physics_rate_hz / 100.0))),
+                  sf.source.sim, lambda: made[0] if made else None, sf.close, sf.metrics, autopilot=sf.autopilot)
 
 
 def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "full", use_height: bool = True,
