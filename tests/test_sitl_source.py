@@ -152,3 +152,15 @@ def test_sitl_runs_in_a_private_network_with_loopback_only() -> None:
     assert any(s.startswith("tcp 0.0.0.0:") for s in out["listening"])
     host = subprocess.run(["cat", "/proc/net/udp"], capture_output=True, text=True).stdout
     assert f":{out['port']:04X} " not in host  # not bound in the host's namespace
+
+
+def test_a_campaign_experiment_can_fly_with_ardupilot_under_its_own_id(tmp_path) -> None:
+    from skyscout.campaign.runner import expand
+    from skyscout.campaign.spec import parse_spec
+
+    spec = parse_spec({"experiments": [{"kind": "explore", "scene": "room", "runs": 1},
+                                       {"kind": "explore", "scene": "room", "runs": 1, "autopilot": "ardupilot"}]})
+    sim, ardupilot = expand(spec, tmp_path)
+    assert sim.run_id == "explore-room-full--seed0000" and "autopilot" not in dict(sim.params)
+    assert ardupilot.run_id == "explore-room-full-ardupilot--seed0000"
+    assert dict(ardupilot.params)["autopilot"] == "ardupilot" and ardupilot.spec_hash != sim.spec_hash

@@ -298,7 +298,7 @@ class SitlFlight:
 
 
 def start_sitl_flight(scene: Scene, settings: Any, folder: Path, max_time_s: float, binary: Path | None,
-                      vision: Callable[[SensorStep], PoseEstimate | None]) -> SitlFlight:
+                      vision: Callable[[SensorStep], PoseEstimate | None], *, render: bool = True) -> SitlFlight:
     """Private network, the physics server, SITL (``binary`` or $SKYSCOUT_SITL_BINARY) with the run's parameter
     file in ``folder``, the simulator stepped by SITL, the MAVLink link connected and the EKF origin set.
     ``settings.sim.physics_rate_hz`` must be SITL's frame rate (``hardware.sitl.rate_hz``)."""
@@ -314,7 +314,7 @@ def start_sitl_flight(scene: Scene, settings: Any, folder: Path, max_time_s: flo
     params = parameter_file(folder, settings.sim.physics_rate_hz, settings.rig.camera.position_m,
                             hw.mavlink.position_source_z)
     proc = SitlProcess(path, folder / "sitl", params, server.port, mav_port, hw.sitl.speedup)
-    source = SitlSource(scene, settings, server, max_time_s, check=proc.check)
+    source = SitlSource(scene, settings, server, max_time_s, render=render, check=proc.check)
     mav_cfg = hw.mavlink.model_copy(update={"connection": f"udpin:127.0.0.1:{mav_port}"})
     try:
         ap = MavlinkAutopilot(mav_cfg, clock=lambda: source.t, camera_position_m=settings.rig.camera.position_m,

@@ -46,8 +46,11 @@ MACHINE_KEYS = frozenset({
 def _params(exp: Experiment) -> tuple[tuple[str, Any], ...]:
     if exp.kind == "height-test":
         return (("test", exp.test), ("mode", exp.mode), ("baseline", exp.baseline))
-    return (("scene", exp.scene), ("estimator", exp.estimator), ("use_height", exp.use_height),
-            ("max_time_s", exp.max_time_s), ("mission_report", exp.mission_report))
+    params: tuple[tuple[str, Any], ...] = (("scene", exp.scene), ("estimator", exp.estimator),
+                                           ("use_height", exp.use_height), ("max_time_s", exp.max_time_s),
+                                           ("mission_report", exp.mission_report))
+    # only when not the default: the simulated-controller runs keep their hashes (finished runs still resume)
+    return params if exp.autopilot == "sim" else (*params, ("autopilot", exp.autopilot))
 
 
 def expand(spec: CampaignSpec, out: Path) -> list[RunTask]:

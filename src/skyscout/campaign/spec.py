@@ -13,6 +13,7 @@ A spec is a YAML file (or the built-in ``dissertation`` preset)::
         scene: room                # explore: a built-in scene or a scene YAML (relative to the spec file)
         estimator: full            # full | groundtruth
         use_height: false          # without the height block (Table 5)
+        autopilot: sim             # sim | ardupilot (SITL on the simulator's physics, $SKYSCOUT_SITL_BINARY)
         seeds: [3, 5, 8]           # ... or an explicit list
         max_time_s: 600
         overrides: {mission.speed_m_s: 0.8}
@@ -54,6 +55,8 @@ class Experiment(_Frozen):
     seeds: tuple[int, ...] | None = None  # or an explicit list (then runs is len(seeds) or absent)
     estimator: Literal["full", "groundtruth"] = "full"  # explore
     use_height: bool = True  # explore: False removes the height block (Table 5)
+    # explore: the flight controller; "ardupilot" is SITL on the simulator's physics ($SKYSCOUT_SITL_BINARY)
+    autopilot: Literal["sim", "ardupilot"] = "sim"
     max_time_s: float = Field(600.0, gt=0.0)  # explore: simulated seconds
     mode: Literal["default", "paper"] = "default"  # height-test: ours or the dissertation's method
     baseline: Literal["hough", "ransac"] = "hough"  # height-test: the plane estimator
@@ -80,6 +83,7 @@ class Experiment(_Frozen):
         else:
             stem = Path(str(self.scene)).stem if str(self.scene).endswith((".yaml", ".yml")) else str(self.scene)
             base = f"explore-{stem}-{self.estimator}" + ("" if self.use_height else "-noheight")
+            base += "" if self.autopilot == "sim" else f"-{self.autopilot}"
             base += "" if self.max_time_s == 600.0 else f"-{self.max_time_s:g}s"
         if self.overrides:
             blob = json.dumps(self.overrides, sort_keys=True, default=str)

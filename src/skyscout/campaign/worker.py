@@ -80,7 +80,8 @@ def _explore(task: RunTask, settings: Settings, run_dir: Path) -> dict[str, Any]
 
     p = task.param
     return run_explore(p["scene"], settings, estimator=p["estimator"], use_height=p["use_height"],
-                       max_time_s=p["max_time_s"], report=p["mission_report"])
+                       max_time_s=p["max_time_s"], report=p["mission_report"],
+                       autopilot=p.get("autopilot", "sim"))  # ardupilot: SITL from $SKYSCOUT_SITL_BINARY
 
 
 #: experiment kind -> the function flying one run of it (the spec's ``kind`` is one of these)
