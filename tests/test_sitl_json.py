@@ -134,3 +134,24 @@ def test_lock_step_answers_each_frame_once_resends_a_lost_reply_and_counts_a_res
 def test_the_physics_link_binds_loopback_only() -> None:
     with pytest.raises(AutopilotError, match="loopback"):
         JsonPhysicsServer("0.0.0.0", 0)
+
+
+def test_the_fast_reply_from_the_raw_state_is_the_matrix_reply() -> None:
+    from skyscout.autopilot.sitl_json import physics_state_fast
+    from skyscout.geometry import matrix_to_quat_wxyz
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        R = euler_to_matrix(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-math.pi, math.pi))
+        T = make_T(R, rng.uniform(-5, 5, 3))
+        v, g, f, home = (rng.normal(size=3) for _ in range(4))
+        slow = json.loads(physics_state(3.25, T, v, g, f, home, 1.5))
+        fast = json.loads(physics_state_fast(3.25, T[:3, 3], matrix_to_quat_wxyz(R), v, g, f, home, 1.5))
+        assert " " not in physics_state_fast(3.25, T[:3, 3], matrix_to_quat_wxyz(R), v, g, f, home, 1.5).decode()
+        for key in ("position", "velocity"):
+            np.testing.assert_allclose(fast[key], slow[key], atol=1e-5)
+        for key in ("gyro", "accel_body"):
+            np.testing.assert_allclose(fast["imu"][key], slow["imu"][key], atol=1e-5)
+        q_fast, q_slow = np.array(fast["quaternion"]), np.array(slow["quaternion"])
+        assert min(np.abs(q_fast - q_slow).max(), np.abs(q_fast + q_slow).max()) < 1e-5  # q and -q: one attitude
+        assert fast["timestamp"] == slow["timestamp"] and fast["rng_1"] == slow["rng_1"]

@@ -87,14 +87,7 @@ def test_full_thrust_climbs_and_the_ccw_motors_yaw_the_vehicle_clockwise(tmp_pat
     assert last["imu"]["gyro"][2] > 0.05
 
 
-def test_a_frame_rate_other_than_the_physics_rate_and_a_silent_sitl_are_clear_errors(tmp_path) -> None:
-    source, sitl, server = _source(tmp_path, 5, lambda n: (1000,) * 16, rate_hz=400)
-    try:
-        with pytest.raises(AutopilotError, match="SIM_RATE_HZ"):
-            list(source)
-    finally:
-        source.close()
-        server.close()
+def test_a_silent_sitl_is_a_clear_error(tmp_path) -> None:
     source, sitl, server = _source(tmp_path, 0, lambda n: (1000,) * 16, frame_timeout_s=0.3)
     try:
         with pytest.raises(AutopilotError, match="no physics frame for 0.3 s"):
@@ -102,6 +95,19 @@ def test_a_frame_rate_other_than_the_physics_rate_and_a_silent_sitl_are_clear_er
     finally:
         source.close()
         server.close()
+
+
+def test_frames_that_announce_another_rate_still_step_the_physics_once_and_stamp_its_time(tmp_path) -> None:
+    """SITL announces 1200 Hz until SIM_RATE_HZ takes over; its clock follows the reply's timestamps."""
+    source, sitl, server = _source(tmp_path, 12, lambda n: (1000,) * 16, rate_hz=400)
+    try:
+        steps = list(source)
+        sitl.join(5.0)
+    finally:
+        source.close()
+        server.close()
+    assert len(steps) == 12 and [r["timestamp"] for r in sitl.replies] == pytest.approx([k / 1200 for k in
+                                                                                         range(1, 13)], abs=1e-6)
 
 
 def test_the_parameter_file_sets_the_frame_the_rate_and_external_navigation(tmp_path) -> None:

@@ -44,9 +44,10 @@ class SitlConfig(_Block):
     # SITL paces its frames to the wall clock times this; lock-step holds it to the loop's pace anyway, so a
     # high value lets the loop run as fast as it can (SITL's own timeouts are on its simulated clock)
     speedup: float = Field(20.0, gt=0.0, le=1000.0)
-    # SITL's physics frame rate (SIM_RATE_HZ; its default, which it uses from the first frame on): the
-    # simulator's physics runs at this rate in an ArduPilot run (replaces sim.physics_rate_hz)
-    rate_hz: int = Field(1200, ge=400, le=5000)
+    # SITL's physics frame rate (SIM_RATE_HZ, given as --rate: a defaults file sets it too late for the first
+    # frames): the simulator's physics runs at this rate in an ArduPilot run (replaces sim.physics_rate_hz);
+    # at or above ArduCopter's 400 Hz loop, a multiple of the IMU's 200 Hz
+    rate_hz: int = Field(600, ge=400, le=5000)
 
 
 class HardwareConfig(_Block):

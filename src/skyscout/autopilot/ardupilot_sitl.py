@@ -34,10 +34,10 @@ from typing import Any
 import numpy as np
 
 from skyscout.autopilot.params import ardupilot_parameters
-from skyscout.autopilot.sitl_json import JsonPhysicsServer, motor_thrusts_n, physics_state
+from skyscout.autopilot.sitl_json import JsonPhysicsServer, motor_thrusts_n, physics_state_fast
 from skyscout.errors import AutopilotError, InputError
 from skyscout.loop import SensorStep
-from skyscout.messages import GroundTruth, PoseEstimate
+from skyscout.messages import GroundTruth, PoseEstimate, RgbdFrame
 from skyscout.sim.scene import Scene
 from skyscout.sim.world import Simulator
 
@@ -138,12 +138,13 @@ class SitlProcess:
     ``mavlink_port`` on loopback; its output goes to ``folder/sitl.log``."""
 
     def __init__(self, binary: Path, folder: Path, params: Path, physics_port: int, mavlink_port: int,
-                 speedup: float) -> None:
+                 speedup: float, rate_hz: int) -> None:
         params, folder = params.resolve(), folder.resolve()
         folder.mkdir(parents=True, exist_ok=True)
         self.log_path = folder / "sitl.log"
         cmd = [str(binary), "--model", "JSON:127.0.0.1", "--sim-address", "127.0.0.1",
                "--sim-port-out", str(physics_port), "--speedup", f"{speedup:g}", "--defaults", str(params),
+               "--rate", str(rate_hz),
                "-I0", "-w", "--serial0", f"udpclient:127.0.0.1:{mavlink_port}", "--home", "51.4779,-0.0015,0,0"]
         self._log = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
         try:
@@ -162,10 +163,10 @@ class SitlProcess:
             raise AutopilotError(f"SITL exited with code {code}: {tail.strip()}")
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
+        if self.proc.poll() is None:  # SITL keeps nothing worth a graceful stop (it ignored SIGTERM for > 5 s)
             self.proc.terminate()
             try:
-                self.proc.wait(5.0)
+                self.proc.wait(0.5)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5.0)
@@ -182,7 +183,7 @@ class SitlSource:
 
     def __init__(self, scene: Scene, settings: object, server: JsonPhysicsServer, max_time_s: float, *,
                  render: bool = True, thrust_expo: float = 0.0, frame_timeout_s: float = 10.0,
-                 check: Callable[[], None] | None = None) -> None:
+                 check: Callable[[], None] | None = None, truth_every: int = 1) -> None:
         from skyscout.config import Settings
 
         assert isinstance(settings, Settings)
@@ -191,9 +192,11 @@ class SitlSource:
         self.server, self.max_time_s = server, max_time_s
         self.thrust_expo, self.frame_timeout_s = thrust_expo, frame_timeout_s
         self._check = check
+        self.truth_every = max(1, truth_every)  # steps with the truth as a record (the vision link's rate)
         self.home_enu_m = np.array([scene.spawn.x, scene.spawn.y, 0.0])  # SITL's home: the take-off point
         self._pending: deque[SensorStep] = deque()
         self._gt: GroundTruth | None = None
+        self._rate_noted = False
         self.pumped = 0
 
     @property
@@ -205,17 +208,25 @@ class SitlSource:
         if frame is None:
             return None
         rate = self.settings.sim.physics_rate_hz
-        if abs(frame.frame_rate_hz - rate) > 0.5:
-            raise AutopilotError(f"SITL runs its physics at {frame.frame_rate_hz} Hz, the simulator at {rate:g} Hz: "
-                                 "set SIM_RATE_HZ to sim.physics_rate_hz")
+        if abs(frame.frame_rate_hz - rate) > 0.5 and not self._rate_noted:
+            # SITL's clock follows the reply's timestamps (SIM_JSON: deltat), so its frames are one physics step
+            # whatever they say; SITL reports its built-in 1200 Hz for a while before SIM_RATE_HZ takes over
+            self._rate_noted = True
+            log.info("SITL frames say %d Hz; the physics steps at %g Hz (SITL's clock follows the physics time)",
+                     frame.frame_rate_hz, rate)
         v = self.settings.sim.vehicle
-        msgs = self.sim.step(motor_thrusts_n(frame.pwm_us, v.max_thrust_per_motor_n, self.thrust_expo))
-        gt = self.sim.ground_truth()
-        gyro, accel = self.sim.imu.true_values(self.sim.data)
-        self.server.reply(physics_state(gt.t, gt.T_world_body, gt.velocity_m_s, gyro, accel, self.home_enu_m,
-                                        self.sim.rangefinder.true_range_m(self.sim.data)))
-        self._gt = gt
-        return SensorStep(gt.t, self.sim.step_index, tuple(msgs), gt)
+        sim = self.sim
+        msgs = sim.step(motor_thrusts_n(frame.pwm_us, v.max_thrust_per_motor_n, self.thrust_expo))
+        d = sim.data
+        gyro, accel = sim.imu.true_values(d)
+        self.server.reply(physics_state_fast(sim.t, d.qpos[:3], d.qpos[3:7], d.qvel[:3], gyro, accel,
+                                             self.home_enu_m, sim.rangefinder.true_range_m(d)))
+        # the truth as a record only where it is used: camera frames (the take-off pose, the groundtruth
+        # estimator) and vision steps; ``truth()`` makes it on demand otherwise
+        self._gt = None
+        if sim.step_index % self.truth_every == 0 or any(isinstance(m, RgbdFrame) for m in msgs):
+            self._gt = sim.ground_truth()
+        return SensorStep(sim.t, sim.step_index, tuple(msgs), self._gt)
 
     def pump(self) -> None:
         """One physics frame if SITL sent one within 2 ms (MavlinkAutopilot's idle hook)."""
@@ -239,7 +250,9 @@ class SitlSource:
             yield step
 
     def truth(self) -> GroundTruth:
-        return self._gt if self._gt is not None else self.sim.ground_truth()
+        if self._gt is None or self._gt.t != self.sim.t:
+            self._gt = self.sim.ground_truth()
+        return self._gt
 
     @property
     def stopped(self) -> str | None:
@@ -313,8 +326,10 @@ def start_sitl_flight(scene: Scene, settings: Any, folder: Path, max_time_s: flo
     hw = settings.hardware
     params = parameter_file(folder, settings.sim.physics_rate_hz, settings.rig.camera.position_m,
                             hw.mavlink.position_source_z)
-    proc = SitlProcess(path, folder / "sitl", params, server.port, mav_port, hw.sitl.speedup)
-    source = SitlSource(scene, settings, server, max_time_s, render=render, check=proc.check)
+    rate = int(round(settings.sim.physics_rate_hz))
+    proc = SitlProcess(path, folder / "sitl", params, server.port, mav_port, hw.sitl.speedup, rate)
+    every = max(1, round(settings.sim.physics_rate_hz / settings.sim.camera.rate_hz))
+    source = SitlSource(scene, settings, server, max_time_s, render=render, check=proc.check, truth_every=every)
     mav_cfg = hw.mavlink.model_copy(update={"connection": f"udpin:127.0.0.1:{mav_port}"})
     try:
         ap = MavlinkAutopilot(mav_cfg, clock=lambda: source.t, camera_position_m=settings.rig.camera.position_m,
@@ -325,5 +340,4 @@ def start_sitl_flight(scene: Scene, settings: Any, folder: Path, max_time_s: flo
         source.close()
         server.close()
         raise
-    every = max(1, round(settings.sim.physics_rate_hz / settings.sim.camera.rate_hz))
     return SitlFlight(source, MavlinkVisionLink(ap, every, vision), ap, proc, server, network_interfaces())

@@ -70,10 +70,11 @@ def servo_packet(frame: ServoFrame) -> bytes:
 
 def motor_thrusts_n(pwm_us: tuple[int, ...], max_thrust_n: float, thrust_expo: float) -> np.ndarray:
     """(4,) thrust per simulator rotor (N) from SITL's first four PWM outputs; 0 below PWM_MIN (disarmed)."""
-    a = np.clip((np.asarray(pwm_us[:4], dtype=np.float64) - PWM_MIN_US) / (PWM_MAX_US - PWM_MIN_US), 0.0, 1.0)
-    thrust = max_thrust_n * ((1.0 - thrust_expo) * a + thrust_expo * a * a)
     out = np.zeros(4)
-    out[list(ARDUPILOT_TO_SIM_ROTOR)] = thrust
+    span = PWM_MAX_US - PWM_MIN_US
+    for k, rotor in enumerate(ARDUPILOT_TO_SIM_ROTOR):
+        a = min(1.0, max(0.0, (pwm_us[k] - PWM_MIN_US) / span))
+        out[rotor] = max_thrust_n * ((1.0 - thrust_expo) * a + thrust_expo * a * a)
     return out
 
 
@@ -99,6 +100,33 @@ def physics_state(t: float, T_world_body: np.ndarray, velocity_enu_m_s: np.ndarr
 
 def _list(v: np.ndarray) -> list[float]:
     return [round(float(x), 7) for x in v]
+
+
+_H = math.sqrt(0.5)
+
+
+def physics_state_fast(t: float, pos_enu_m: np.ndarray, quat_wxyz_enu_flu: np.ndarray, vel_enu_m_s: np.ndarray,
+                       gyro_flu_rad_s: np.ndarray, accel_flu_m_s2: np.ndarray, home_enu_m: np.ndarray,
+                       range_m: float | None) -> bytes:
+    """``physics_state`` from the simulator's raw state (position (3,), attitude quaternion w, x, y, z of FLU in
+    ENU, velocity (3,)), without matrices: about ten times faster, for the 600-1200 frames SITL sends each
+    second. The same reply up to the printed digits (tests/test_sitl_json.py)."""
+    w, x, y, z = (float(v) for v in quat_wxyz_enu_flu)
+    # q_NED_ENU (180 deg about (1, 1, 0) / sqrt 2) * q * q_FLU_FRD (180 deg about x)
+    a = (0.0, _H, _H, 0.0)
+    qw = a[0] * w - a[1] * x - a[2] * y - a[3] * z
+    qx = a[0] * x + a[1] * w + a[2] * z - a[3] * y
+    qy = a[0] * y - a[1] * z + a[2] * w + a[3] * x
+    qz = a[0] * z + a[1] * y - a[2] * x + a[3] * w
+    qw, qx, qy, qz = -qx, qw, qz, -qy  # (qw, qx, qy, qz) * (0, 1, 0, 0)
+    px, py, pz = (float(pos_enu_m[i] - home_enu_m[i]) for i in range(3))
+    g, f, v = gyro_flu_rad_s, accel_flu_m_s2, vel_enu_m_s
+    text = ('\n{"timestamp":%.6f,"imu":{"gyro":[%.7g,%.7g,%.7g],"accel_body":[%.7g,%.7g,%.7g]},'
+            '"position":[%.7g,%.7g,%.7g],"velocity":[%.7g,%.7g,%.7g],"quaternion":[%.7g,%.7g,%.7g,%.7g]'
+            % (t, g[0], -g[1], -g[2], f[0], -f[1], -f[2], py, px, -pz, v[1], v[0], -v[2], qw, qx, qy, qz))
+    if range_m is not None and math.isfinite(range_m):
+        text += ',"rng_1":%.4f' % range_m
+    return (text + "}\n").encode()
 
 
 class JsonPhysicsServer:

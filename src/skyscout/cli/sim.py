@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import json
-from typing import Annotated, Optional
+from pathlib import Path
+from typing import Annotated, Literal, Optional, cast
 
 import typer
 
@@ -21,17 +22,26 @@ def sim_fly(
     record: Annotated[bool, typer.Option("--record", help="Write the sensor streams as a ROS 2 bag (MCAP).")] = False,
     name: Annotated[str, typer.Option(help="Run folder name prefix.")] = "fly",
     max_time: Annotated[float, typer.Option("--max-time", help="Simulated seconds before giving up.")] = 600.0,
+    autopilot: Annotated[str, typer.Option(help="'sim': the simulated flight controller; 'ardupilot': ArduPilot "
+                                                "SITL on the simulator's physics (docs/hardware.md).")] = "sim",
+    sitl_binary: Annotated[Optional[Path], typer.Option(
+        "--sitl-binary", help="ArduCopter SITL binary for --autopilot ardupilot (else $SKYSCOUT_SITL_BINARY).")]
+    = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     seed: SeedOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Scripted waypoint flight whose vision poses are the simulator's ground truth; writes a run folder."""
+    from skyscout.errors import InputError
     from skyscout.tools.fly import run_scripted_flight
 
+    if autopilot not in ("sim", "ardupilot"):
+        raise InputError(f"--autopilot must be 'sim' or 'ardupilot', not '{autopilot}'")
     settings = settings_from(config, set_, seed)
     result = run_scripted_flight(scene, settings, waypoints, record=record or settings.run.record, name=name,
-                                 max_time_s=max_time)
+                                 max_time_s=max_time, autopilot=cast(Literal["sim", "ardupilot"], autopilot),
+                                 sitl_binary=sitl_binary)
     emit(result, as_json)
     if result["crashed"]:
         raise typer.Exit(1)
