@@ -45,9 +45,10 @@ class SitlConfig(_Block):
     # high value lets the loop run as fast as it can (SITL's own timeouts are on its simulated clock)
     speedup: float = Field(20.0, gt=0.0, le=1000.0)
     # SITL's physics frame rate (SIM_RATE_HZ, given as --rate: a defaults file sets it too late for the first
-    # frames): the simulator's physics runs at this rate in an ArduPilot run (replaces sim.physics_rate_hz);
-    # at or above ArduCopter's 400 Hz loop, a multiple of the IMU's 200 Hz
-    rate_hz: int = Field(600, ge=400, le=5000)
+    # frames): the simulator's physics runs at this rate in an ArduPilot run (replaces sim.physics_rate_hz).
+    # 1200 Hz is three frames per ArduCopter 400 Hz loop; at 600 Hz (1.5 frames per loop) the room mission's
+    # odometry reset six times and its map was 47 % complete (seed 0), at 1200 Hz it stayed >= 99 %
+    rate_hz: int = Field(1200, ge=400, le=5000)
 
 
 class HardwareConfig(_Block):
