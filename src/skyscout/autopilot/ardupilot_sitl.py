@@ -129,8 +129,8 @@ def parameter_file(folder: Path, physics_rate_hz: float, camera_position_m: tupl
 
 
 def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when skyscout dies, even by SIGKILL (prctl PR_SET_PDEATHSIG)."""
-    ctypes.CDLL(None).prctl(1, signal.SIGTERM)
+    """In the child before exec: killed when skyscout dies, even by SIGKILL (prctl PR_SET_PDEATHSIG)."""
+    ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # SIGKILL: SITL ignores SIGTERM
 
 
 class SitlProcess:
