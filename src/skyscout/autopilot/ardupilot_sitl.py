@@ -37,7 +37,7 @@ from skyscout.autopilot.params import ardupilot_parameters
 from skyscout.autopilot.sitl_json import JsonPhysicsServer, motor_thrusts_n, physics_state_fast
 from skyscout.errors import AutopilotError, InputError
 from skyscout.loop import SensorStep
-from skyscout.messages import GroundTruth, PoseEstimate, RgbdFrame
+from skyscout.messages import GroundTruth, PoseEstimate, RangeSample, RgbdFrame
 from skyscout.sim.scene import Scene
 from skyscout.sim.world import Simulator
 
@@ -197,6 +197,7 @@ class SitlSource:
         self._pending: deque[SensorStep] = deque()
         self._gt: GroundTruth | None = None
         self._rate_noted = False
+        self._range_m: float | None = None
         self.pumped = 0
 
     @property
@@ -219,8 +220,10 @@ class SitlSource:
         msgs = sim.step(motor_thrusts_n(frame.pwm_us, v.max_thrust_per_motor_n, self.thrust_expo))
         d = sim.data
         gyro, accel = sim.imu.true_values(d)
+        if self._range_m is None or any(isinstance(m, RangeSample) for m in msgs):
+            self._range_m = sim.rangefinder.true_range_m(d)  # at the rangefinder's own rate, held between
         self.server.reply(physics_state_fast(sim.t, d.qpos[:3], d.qpos[3:7], d.qvel[:3], gyro, accel,
-                                             self.home_enu_m, sim.rangefinder.true_range_m(d)))
+                                             self.home_enu_m, self._range_m))
         # the truth as a record only where it is used: camera frames (the take-off pose, the groundtruth
         # estimator) and vision steps; ``truth()`` makes it on demand otherwise
         self._gt = None

@@ -25,7 +25,7 @@ class CrashDetector:
     def __init__(self, model: mujoco.MjModel, hard_landing_speed_m_s: float) -> None:
         body = model.body(VEHICLE_BODY).id
         self._model = model
-        self._vehicle_geoms = {g for g in range(model.ngeom) if model.geom_bodyid[g] == body}
+        self._is_vehicle = np.asarray(model.geom_bodyid) == body  # (ngeom,) geom belongs to the vehicle
         self._floor = model.geom("floor").id
         self._hard = hard_landing_speed_m_s
         self._on_floor = True  # spawned landed
@@ -34,18 +34,20 @@ class CrashDetector:
     def check(self, data: mujoco.MjData, t: float) -> Crash | None:
         if self.crash is not None:
             return self.crash
+        n = data.ncon
         touching_floor = False
-        for i in range(data.ncon):
-            c = data.contact[i]
-            g1, g2 = int(c.geom1), int(c.geom2)
-            ours1, ours2 = g1 in self._vehicle_geoms, g2 in self._vehicle_geoms
-            if ours1 == ours2:
-                continue
-            other = g2 if ours1 else g1
-            if other != self._floor:
-                name = mujoco.mj_id2name(self._model, mujoco.mjtObj.mjOBJ_GEOM, other) or f"geom {other}"
-                return self._latch(data, t, f"collision with {name}")
-            touching_floor = True
+        if n:  # vectorised over the contacts (every physics step, up to 1200 a second)
+            g1, g2 = np.asarray(data.contact.geom1[:n]), np.asarray(data.contact.geom2[:n])
+            ours1, ours2 = self._is_vehicle[g1], self._is_vehicle[g2]
+            mixed = ours1 != ours2  # the vehicle against something else
+            if mixed.any():
+                other = np.where(ours1, g2, g1)[mixed]
+                hit = other[other != self._floor]
+                if hit.size:  # the first such contact, as MuJoCo lists them
+                    g = int(hit[0])
+                    name = mujoco.mj_id2name(self._model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom {g}"
+                    return self._latch(data, t, f"collision with {name}")
+                touching_floor = True
         if touching_floor:
             vz = float(data.qvel[2])
             if not self._on_floor and vz < -self._hard:
