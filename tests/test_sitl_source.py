@@ -170,3 +170,14 @@ def test_a_campaign_experiment_can_fly_with_ardupilot_under_its_own_id(tmp_path)
     assert sim.run_id == "explore-room-full--seed0000" and "autopilot" not in dict(sim.params)
     assert ardupilot.run_id == "explore-room-full-ardupilot--seed0000"
     assert dict(ardupilot.params)["autopilot"] == "ardupilot" and ardupilot.spec_hash != sim.spec_hash
+
+
+def test_a_binary_that_is_not_sitl_is_a_one_line_error_recorded_in_the_run_folder(tmp_path, skyscout_cli) -> None:
+    res = skyscout_cli("explore", "--autopilot", "ardupilot", "--sitl-binary", "/bin/true",
+                       "--set", f"run.runs_dir={tmp_path / 'runs'}", timeout=120)
+    if "cannot make a private network namespace" in res.stderr:
+        pytest.skip("this kernel refuses network namespaces to this user")
+    errors = [line for line in res.stderr.splitlines() if line.startswith("skyscout: error")]
+    assert res.returncode == 2 and len(errors) == 1 and "exited with code 0" in errors[0], res.stderr[-500:]
+    events = [json.loads(line) for line in (tmp_path / "runs" / "latest" / "events.jsonl").read_text().splitlines()]
+    assert events[-1]["event"] == "error" and "sitl board" in events[-1]["detail"]

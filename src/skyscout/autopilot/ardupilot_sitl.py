@@ -140,6 +140,7 @@ class SitlProcess:
     def __init__(self, binary: Path, folder: Path, params: Path, physics_port: int, mavlink_port: int,
                  speedup: float, rate_hz: int) -> None:
         params, folder = params.resolve(), folder.resolve()
+        self.binary = binary
         folder.mkdir(parents=True, exist_ok=True)
         self.log_path = folder / "sitl.log"
         cmd = [str(binary), "--model", "JSON:127.0.0.1", "--sim-address", "127.0.0.1",
@@ -159,8 +160,10 @@ class SitlProcess:
         """AutopilotError naming SITL's last output when it has exited."""
         code = self.proc.poll()
         if code is not None:
-            tail = self.log_path.read_text(errors="replace")[-600:]
-            raise AutopilotError(f"SITL exited with code {code}: {tail.strip()}")
+            tail = self.log_path.read_text(errors="replace")[-600:].strip().replace("\n", " | ")
+            raise AutopilotError(f"SITL ({self.binary}) exited with code {code}"
+                                 + (f": {tail}" if tail else " and printed nothing")
+                                 + ": is it ArduCopter built for the sitl board (build/sitl/bin/arducopter)?")
 
     def stop(self) -> None:
         if self.proc.poll() is None:  # SITL keeps nothing worth a graceful stop (it ignored SIGTERM for > 5 s)

@@ -214,8 +214,14 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
         from skyscout.report.rerun_log import open_rerun
 
         rr = open_rerun(rerun_path)
-    parts = (_sim_parts(scene, settings, run, stack, max_time_s) if autopilot == "sim"
-             else _ardupilot_parts(scene, settings, run, stack, max_time_s, sitl_binary))
+    try:
+        parts = (_sim_parts(scene, settings, run, stack, max_time_s) if autopilot == "sim"
+                 else _ardupilot_parts(scene, settings, run, stack, max_time_s, sitl_binary))
+    except BaseException as exc:  # noqa: BLE001 - the run folder records why it ended, then the error goes on
+        run.event(0.0, "error", detail=str(exc), type=type(exc).__name__)
+        stack.close()
+        run.close()
+        raise
     gt_slice = occupancy_grid(scene, mc.takeoff_altitude_m, settings.slam.mapping.resolution_m)
     recorder = _ExploreRecorder(parts.source, stack, parts.mission_now, settings, gt_slice, max_time_s, rr)
     cpu0, wall0 = time.process_time(), time.perf_counter()
