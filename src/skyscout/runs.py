@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any, TextIO
@@ -50,6 +51,22 @@ class AppendLog:
         self._fh.close()
 
 
+def json_safe(obj: Any) -> Any:
+    """NaN / inf -> None, NumPy scalars and arrays -> Python, tuples -> lists: what every JSON skyscout writes
+    or prints goes through, so strict parsers read it (one convention: a missing figure is null)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 class RunFolder:
     """One run's output folder; ``latest`` in the runs directory points at the newest."""
 
@@ -88,8 +105,9 @@ class RunFolder:
         self.groundtruth.write(tum_line(t, T_world_body))
 
     def write_json(self, name: str, obj: Any) -> Path:
+        """``obj`` as strict JSON (NaN and infinities as null: ``json_safe``)."""
         path = self.path / name
-        atomic_write(path, json.dumps(obj, indent=2) + "\n")
+        atomic_write(path, json.dumps(json_safe(obj), indent=2, allow_nan=False) + "\n")
         return path
 
     def close(self) -> None:

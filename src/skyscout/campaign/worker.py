@@ -12,7 +12,6 @@ import contextlib
 import ctypes
 import datetime as dt
 import logging
-import math
 import os
 import shutil
 import signal
@@ -30,6 +29,7 @@ import numpy as np
 
 from skyscout import __version__
 from skyscout.config import Settings, load_settings
+from skyscout.runs import json_safe
 
 log = logging.getLogger(__name__)
 
@@ -89,19 +89,6 @@ KINDS: dict[str, Callable[[RunTask, Settings, Path], dict[str, Any]]] = {
     "height-test": _height_test,
     "explore": _explore,
 }
-
-
-def _finite(obj: Any) -> Any:
-    """NaN / inf -> None, NumPy scalars -> Python, so the result is strict JSON."""
-    if isinstance(obj, dict):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 @contextlib.contextmanager
@@ -194,7 +181,7 @@ def execute(task: RunTask) -> dict[str, Any]:
             status, error = "failed", f"{type(exc).__name__}: {exc}"
             tb = traceback.format_exc(limit=8)
             logging.getLogger("skyscout").error("run %s failed:\n%s", task.run_id, tb)
-    return _finite({
+    return json_safe({
         "run_id": task.run_id, "experiment": task.experiment, "kind": task.kind, "seed": task.seed,
         "params": task.param, "overrides": list(task.overrides), "spec_hash": task.spec_hash,
         "status": status, "error": error, "traceback": tb, "metrics": metrics, "run_dir": str(run_dir),

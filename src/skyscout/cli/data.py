@@ -9,7 +9,7 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-from skyscout.cli.options import ConfigOpt, JsonOpt, SeedOpt, SetOpt, emit, settings_from
+from skyscout.cli.options import ConfigOpt, JsonOpt, SeedOpt, SetOpt, emit, resolve_input, settings_from
 
 # the RGB-D sources of `odometry` and `map`
 SourceArg = Annotated[
@@ -30,6 +30,7 @@ def _run_rgbd(runner: Callable[..., dict[str, Any]], path: str, max_frames: int 
 
     settings = settings_from(config, set_, seed)
     wps = parse_waypoints(waypoints) if waypoints else None
+    path = resolve_input(path)  # before the run folder moves runs/latest
     emit(runner(path, settings, max_frames=max_frames, max_time_s=max_time, waypoints_m=wps), as_json)
 
 

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-from skyscout.cli.options import ConfigOpt, JsonOpt, SetOpt, emit, settings_from
+from skyscout.cli.options import ConfigOpt, JsonOpt, SetOpt, emit, resolve_input, settings_from
 
 ConnectOpt = Annotated[Optional[str], typer.Option(
     "--connect", help="pymavlink connection: tcp:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT, /dev/ttyACM0 "
@@ -67,6 +67,7 @@ def replay(
     from skyscout.tools.replay import parse_topic_overrides, run_replay
 
     settings = settings_from(config, set_, None)
+    bag = Path(resolve_input(str(bag)))  # before the run folder moves runs/latest
     emit(run_replay(bag, settings, parse_topic_overrides(topics, settings), max_time_s=max_time), as_json)
 
 
@@ -86,7 +87,7 @@ def fly(
     if mission not in ("explore", "hover"):
         raise InputError(f"--mission must be 'explore' or 'hover', not '{mission}'")
     settings = _with_connect(settings_from(config, set_, None), connect)
-    result = run_fly_live(settings, source, mission)
+    result = run_fly_live(settings, resolve_input(source), mission)  # runs/latest resolved first
     emit(result, as_json)
     if not result.get("landed", False) or result.get("error"):
         raise typer.Exit(1)

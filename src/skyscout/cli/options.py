@@ -37,10 +37,22 @@ def settings_from(config: Path | None, overrides: list[str] | None, seed: int | 
     return load_settings(config, extra)
 
 
+def resolve_input(text: str) -> str:
+    """An input path (``PATH``, ``replay:PATH``, ``realsense:PATH``) with its symbolic links resolved, before the
+    command makes its own run folder: ``runs/latest`` moves then, and would name the new, empty folder."""
+    prefix = next((p for p in ("replay:", "realsense:") if text.startswith(p)), "")
+    path = Path(text[len(prefix):]).expanduser()
+    if prefix == "" and text.startswith("sim:") or not path.exists():
+        return text  # not a path, or a missing one: the command's own error names it as given
+    return prefix + str(path.resolve())
+
+
 def emit(result: dict[str, Any], as_json: bool) -> None:
     """One JSON object, or ``key: value`` lines with their colons aligned, on stdout."""
     if as_json:
-        typer.echo(json.dumps(result))
+        from skyscout.runs import json_safe
+
+        typer.echo(json.dumps(json_safe(result), allow_nan=False))  # strict JSON: NaN and inf as null
     else:
         width = max((len(k) for k in result), default=0)
         for key, value in result.items():

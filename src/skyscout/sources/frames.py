@@ -163,6 +163,8 @@ def open_frames(path: str, settings: Settings, max_frames: int | None = None, ma
                 waypoints_m: np.ndarray | None = None) -> FrameSource:
     """The source for ``path``: ``sim:<scene>`` (flying ``waypoints_m`` (N, 3), default the scene's survey),
     ``realsense[:FILE.bag]``, a TUM folder, a bag, or a run folder with ``bag/``."""
+    if not max_time_s > 0:
+        raise InputError(f"--max-time must be more than 0 seconds, not {max_time_s:g}")
     for name, (matches, make) in REGISTRY.items():
         if matches(path):
             log.debug("%s: %s source", path, name)

@@ -25,7 +25,7 @@ from typing import Any, Literal
 import numpy as np
 
 from skyscout.config import Settings
-from skyscout.errors import AutopilotError, SceneError
+from skyscout.errors import AutopilotError, InputError, SceneError
 from skyscout.flight import SimFlight, SimSource, SimVisionLink, groundtruth_vision
 from skyscout.geometry import matrix_to_euler, yaw_of
 from skyscout.loop import EverySteps, SensorStep, run_loop
@@ -187,6 +187,8 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
 
     ``autopilot``: the simulated flight controller, or ArduPilot SITL on the simulator's physics
     (``sitl_binary``, else $SKYSCOUT_SITL_BINARY)."""
+    if not max_time_s > 0:
+        raise InputError(f"--max-time must be more than 0 simulated seconds, not {max_time_s:g}")
     scene = load_scene(scene_name)
     mc = settings.mission
     check_takeoff(scene, mc.takeoff_altitude_m, settings.planning.vff.vehicle_radius_m)

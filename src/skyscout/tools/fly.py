@@ -171,6 +171,8 @@ def run_scripted_flight(
     """Fly, write ``runs/<name>-<UTC>/`` and return the summary (also written as summary.json).
 
     ``autopilot``: the simulated flight controller, or ArduPilot SITL on the simulator's physics."""
+    if not max_time_s > 0:
+        raise InputError(f"--max-time must be more than 0 simulated seconds, not {max_time_s:g}")
     scene = load_scene(scene_name)
     wps = parse_waypoints(waypoints) if waypoints else default_waypoints(scene)
     if autopilot == "ardupilot":

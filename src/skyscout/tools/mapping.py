@@ -139,10 +139,11 @@ def run_map(path: str, settings: Settings, *, max_frames: int | None = None, max
     """``skyscout map``: build and write the maps into ``runs/map-<UTC>/``; return the summary."""
     from skyscout.slam.mapping import save_grid_png, save_map_server
 
+    source = open_frames(path, settings, max_frames, max_time_s, waypoints_m)  # a bad path fails before a folder
     run = RunFolder(settings.run.runs_dir, "map", settings)
     try:
         slam, summary = build_map(path, settings, max_frames=max_frames, max_time_s=max_time_s, run=run,
-                                  waypoints_m=waypoints_m)
+                                  source=source)
         slam.current_map().save_bt(run.path / "map.bt")
         grid = slam.grid()
         save_map_server(grid, run.path / "map")

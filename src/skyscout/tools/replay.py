@@ -148,6 +148,8 @@ def run_replay(bag: Path, settings: Settings, topics: Any = None, *, max_time_s:
     """Replay ``bag`` through a NavStack; write ``runs/<name>-<UTC>/`` and return summary.json's object."""
     from skyscout.sources.rosbag import BagReader
 
+    if max_time_s is not None and not max_time_s > 0:
+        raise InputError(f"--max-time must be more than 0 bag seconds, not {max_time_s:g}")
     bag = resolve_bag(bag)
     if topics is None:
         topics = parse_topic_overrides(None, settings)
@@ -163,9 +165,11 @@ def run_replay(bag: Path, settings: Settings, topics: Any = None, *, max_time_s:
         stack.close()
     wall_s, cpu_s = time.perf_counter() - wall0, time.process_time() - cpu0
     if recorder.counts["frames"] == 0:
-        run.close()
-        raise InputError(f"bag {bag} has no RGB-D frames on {topics.color_image} + {topics.depth_image} + "
+        err = InputError(f"bag {bag} has no RGB-D frames on {topics.color_image} + {topics.depth_image} + "
                          f"{topics.camera_info}: name the topics with --topics KIND=/topic")
+        run.event(0.0, "error", detail=str(err), type=type(err).__name__)  # the folder says why it is empty
+        run.close()
+        raise err
     summary = _write(run, recorder.est, np.array(recorder.gt_t), np.array(recorder.gt_T).reshape(-1, 4, 4),
                      recorder.counts, bag, reader.stats, wall_s, cpu_s)  # evaluate, write
     run.close()

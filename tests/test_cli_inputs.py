@@ -1,0 +1,98 @@
+"""What a new user hits first: inputs named through runs/latest, empty run folders, strict JSON, bad ranges."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skyscout.cli.options import emit, resolve_input
+from skyscout.config import load_settings
+from skyscout.messages import CameraIntrinsics, ImuSample, RgbdFrame
+from skyscout.runs import RunFolder, json_safe
+from skyscout.sources.rosbag import BagWriter
+
+from conftest import SkyscoutCli
+
+
+def _strict(text: str) -> object:
+    """json.loads that refuses NaN and Infinity, as strict parsers (JavaScript, jq) do."""
+    def refuse(name: str) -> None:
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def _recorded_run(root: Path, frames: bool = True) -> Path:
+    """root/runs/fly-1/bag (a few textured frames and IMU samples) and root/runs/latest -> fly-1, as
+    `sim fly --record` leaves them."""
+    run = root / "runs" / "fly-1"
+    run.mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    intr = CameraIntrinsics(160, 120, 120.0, 120.0, 79.5, 59.5)
+    with BagWriter(run / "bag") as writer:
+        for k in range(6):
+            t = 0.1 * (k + 1)
+            writer.write(ImuSample(t, [0.0, 0.0, 0.0], [0.0, 0.0, 9.81]))
+            if frames:
+                rgb = rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
+                writer.write(RgbdFrame(t, rgb, np.full((120, 160), 2.0, np.float32), intr))
+    os.symlink("fly-1", root / "runs" / "latest")
+    return run
+
+
+def test_an_input_named_through_runs_latest_is_resolved_before_the_command_moves_it(tmp_path) -> None:
+    run = _recorded_run(tmp_path)
+    latest = tmp_path / "runs" / "latest"
+    assert resolve_input(str(latest)) == str(run.resolve())
+    assert resolve_input(f"replay:{latest}") == f"replay:{run.resolve()}"
+    assert resolve_input("sim:room") == "sim:room" and resolve_input("no/such/bag") == "no/such/bag"
+
+
+@pytest.mark.parametrize("command", [["replay", "runs/latest"], ["map", "runs/latest", "--max-frames", "4"]])
+def test_replay_and_map_of_runs_latest_read_the_recorded_run(tmp_path, skyscout_cli: SkyscoutCli,
+                                                             command: list[str]) -> None:
+    run = _recorded_run(tmp_path)
+    res = skyscout_cli(*command, "--json", cwd=tmp_path, timeout=300)
+    assert res.returncode == 0, res.stderr[-800:]
+    out = _strict(res.stdout.strip().splitlines()[-1])
+    assert isinstance(out, dict) and out["frames"] >= 4
+    if command[0] == "replay":
+        assert Path(out["bag"]).resolve() == (run / "bag").resolve()
+    assert (tmp_path / "runs" / "latest").resolve().name.startswith(command[0])  # now the new run
+
+
+def test_a_failed_replay_records_why_in_its_folder(tmp_path, skyscout_cli: SkyscoutCli) -> None:
+    _recorded_run(tmp_path, frames=False)
+    res = skyscout_cli("replay", "runs/latest", cwd=tmp_path, timeout=300)
+    assert res.returncode == 2 and "no RGB-D frames" in res.stderr
+    events = (tmp_path / "runs" / "latest" / "events.jsonl").read_text().splitlines()
+    last = json.loads(events[-1])
+    assert last["event"] == "error" and "no RGB-D frames" in last["detail"]
+
+
+@pytest.mark.parametrize("args", [["explore", "--max-time", "-5"], ["sim", "fly", "--max-time", "0"],
+                                  ["map", "no/such/folder"], ["odometry", "sim:room", "--max-time", "-1"]])
+def test_a_pointless_command_is_one_line_exit_2_and_makes_no_run_folder(tmp_path, skyscout_cli: SkyscoutCli,
+                                                                       args: list[str]) -> None:
+    res = skyscout_cli(*args, cwd=tmp_path, timeout=120)
+    errors = [line for line in res.stderr.splitlines() if line.startswith("skyscout: error")]
+    assert res.returncode == 2 and len(errors) == 1, res.stderr[-500:]
+    assert not (tmp_path / "runs").exists()
+
+
+def test_json_output_never_holds_nan_or_infinity(tmp_path, capsys) -> None:
+    result = {"rpe": math.nan, "best": math.inf, "nested": {"v": [1.0, -math.inf, np.float32(2.5)]},
+              "arr": np.array([1.0, np.nan])}
+    emit(result, True)
+    printed = _strict(capsys.readouterr().out)
+    assert printed == {"rpe": None, "best": None, "nested": {"v": [1.0, None, 2.5]}, "arr": [1.0, None]}
+    run = RunFolder(tmp_path / "runs", "t", load_settings(None, []))
+    path = run.write_json("summary.json", result)
+    run.close()
+    assert _strict(path.read_text()) == printed
+    assert json_safe((1, math.nan)) == [1, None]
