@@ -96,3 +96,16 @@ def test_json_output_never_holds_nan_or_infinity(tmp_path, capsys) -> None:
     run.close()
     assert _strict(path.read_text()) == printed
     assert json_safe((1, math.nan)) == [1, None]
+
+
+@pytest.mark.slow
+def test_the_readmes_first_flight_example_lands_without_a_crash(tmp_path, skyscout_cli: SkyscoutCli) -> None:
+    """The README's `sim fly --waypoints ...` line, as written there (seed 3): it used to land on the table."""
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    line = next(x for x in readme.splitlines() if x.startswith("skyscout sim fly --scene room --waypoints"))
+    waypoints = line.split('"')[1]
+    res = skyscout_cli("sim", "fly", "--scene", "room", "--waypoints", waypoints, "--seed", "3", "--json",
+                       cwd=tmp_path, timeout=300)
+    assert res.returncode == 0, res.stderr[-500:]
+    out = _strict(res.stdout.strip().splitlines()[-1])
+    assert isinstance(out, dict) and not out["crashed"] and out["landed"] and out["waypoints_reached"] == 2
