@@ -109,3 +109,34 @@ def test_the_readmes_first_flight_example_lands_without_a_crash(tmp_path, skysco
     assert res.returncode == 0, res.stderr[-500:]
     out = _strict(res.stdout.strip().splitlines()[-1])
     assert isinstance(out, dict) and not out["crashed"] and out["landed"] and out["waypoints_reached"] == 2
+
+
+@pytest.mark.parametrize("make, why", [(lambda p: p.mkdir(), "is a folder"),
+                                       (lambda p: p.write_bytes(bytes(range(256)) * 4), "is not text")])
+def test_a_scene_that_is_a_folder_or_binary_is_one_line_naming_the_problem(tmp_path, make, why) -> None:
+    from skyscout.errors import SceneError
+    from skyscout.sim.scene import load_scene
+
+    target = tmp_path / "scene.yaml"
+    make(target)
+    with pytest.raises(SceneError, match=why):
+        load_scene(target)
+
+
+def test_a_campaign_spec_naming_a_scene_that_does_not_load_fails_before_anything_runs(tmp_path) -> None:
+    from skyscout.campaign.spec import parse_spec
+    from skyscout.errors import ConfigError
+
+    for scene, why in (("roomm", "unknown scene 'roomm'"), ("missing.yaml", "scene file not found")):
+        with pytest.raises(ConfigError, match=rf"experiments\[1\]\.scene': .*{why}"):
+            parse_spec({"experiments": [{"kind": "explore", "scene": "room", "runs": 1},
+                                        {"kind": "explore", "scene": scene, "runs": 1}]}, tmp_path)
+
+
+@pytest.mark.parametrize("args, why", [(["sim", "fly", "--waypoints", "100,100,1"], "outside scene 'room'"),
+                                       (["sim", "fly", "--waypoints", "2,2,1;3,3,5"], "above the walls"),
+                                       (["sim", "bench", "--repeats", "0"], "repeats")])
+def test_out_of_range_arguments_are_refused(tmp_path, skyscout_cli: SkyscoutCli, args: list[str], why: str) -> None:
+    res = skyscout_cli(*args, cwd=tmp_path, timeout=120)
+    assert res.returncode == 2 and why in res.stderr, res.stderr[-500:]
+    assert not (tmp_path / "runs").exists()

@@ -32,8 +32,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from skyscout.config import load_settings
-from skyscout.errors import ConfigError
+from skyscout.errors import ConfigError, SceneError
 from skyscout.experiments.height_tests import HEIGHT_TESTS
+from skyscout.sim.scene import load_scene
 
 Kind = Literal["height-test", "explore"]
 PRESETS = ("dissertation",)
@@ -149,6 +150,10 @@ def _check(spec: CampaignSpec, base: Path | None) -> CampaignSpec:
                 raise ConfigError(f"campaign spec: '{where}.test': only for kind height-test")
             if base is not None and exp.scene.endswith((".yaml", ".yml")) and not Path(exp.scene).is_absolute():
                 exp = exp.model_copy(update={"scene": str((base / exp.scene).resolve())})
+            try:  # a scene that does not load fails here, before anything runs
+                load_scene(str(exp.scene))
+            except SceneError as exc:
+                raise ConfigError(f"campaign spec: '{where}.scene': {exc}") from None
         if exp.seeds is not None:
             if not exp.seeds:
                 raise ConfigError(f"campaign spec: '{where}.seeds' must not be empty")

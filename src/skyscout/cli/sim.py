@@ -50,7 +50,7 @@ def sim_fly(
 @app.command("bench")
 def sim_bench(
     seconds: Annotated[float, typer.Option(help="Simulated seconds per repetition.")] = 10.0,
-    repeats: Annotated[int, typer.Option(help="Repetitions (the median is reported).")] = 3,
+    repeats: Annotated[int, typer.Option(min=1, help="Repetitions (the median is reported).")] = 3,
     scene: Annotated[str, typer.Option(help="Scene to fly in.")] = "room",
     config: ConfigOpt = None,
     set_: SetOpt = None,

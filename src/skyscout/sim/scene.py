@@ -490,9 +490,15 @@ def load_scene(name_or_path: str | Path) -> Scene:
         log.debug("loading built-in scene %s", name_or_path)
         return _parse_yaml(entry.read_text(encoding="utf-8"), f"{name_or_path}.yaml")
     path = Path(name_or_path)
+    if path.is_dir():
+        raise SceneError(f"scene {path} is a folder: give a scene YAML file or a built-in scene name")
     if path.is_file():
         log.debug("loading scene file %s", path)
-        return _parse_yaml(path.read_text(encoding="utf-8"), path.name)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise SceneError(f"scene file {path} is not text (UTF-8 YAML expected): is it the right file?") from None
+        return _parse_yaml(text, path.name)
     if isinstance(name_or_path, Path) or path.suffix in (".yaml", ".yml") or len(path.parts) > 1:
         raise SceneError(f"scene file not found: {path}")
     raise SceneError(f"unknown scene {name_or_path!r}: not a file and not a built-in scene ({', '.join(builtins)})")

@@ -35,6 +35,18 @@ def default_waypoints(scene: Scene) -> np.ndarray:
     return np.column_stack([xy, np.full(len(xy), SURVEY_ALTITUDE_M)])
 
 
+def check_waypoints_in_scene(scene: Scene, waypoints_m: np.ndarray) -> None:
+    """InputError naming the first waypoint (N, 3) outside the scene's floor or above its walls."""
+    (cx, cy), (sx, sy) = scene.floor.centre, scene.floor.size
+    for i, (x, y, z) in enumerate(waypoints_m):
+        if not (abs(x - cx) <= sx / 2 and abs(y - cy) <= sy / 2):
+            raise InputError(f"waypoint {i + 1} ({x:g}, {y:g}, {z:g}) is outside scene '{scene.name}' (its floor "
+                             f"spans x {cx - sx / 2:g}..{cx + sx / 2:g}, y {cy - sy / 2:g}..{cy + sy / 2:g})")
+        if z >= scene.wall_height_m:
+            raise InputError(f"waypoint {i + 1} ({x:g}, {y:g}, {z:g}) is above the walls of scene '{scene.name}' "
+                             f"({scene.wall_height_m:g} m)")
+
+
 def recorder(write: Callable[[Message], None]) -> Callable[[list[Message]], None]:
     """A flight callback that records each sensor step's messages with its ground truth (>= IMU rate)."""
 
@@ -175,6 +187,7 @@ def run_scripted_flight(
         raise InputError(f"--max-time must be more than 0 simulated seconds, not {max_time_s:g}")
     scene = load_scene(scene_name)
     wps = parse_waypoints(waypoints) if waypoints else default_waypoints(scene)
+    check_waypoints_in_scene(scene, wps)
     if autopilot == "ardupilot":
         from skyscout.autopilot.ardupilot_sitl import sitl_binary as find_binary
 
