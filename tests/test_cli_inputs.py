@@ -140,3 +140,32 @@ def test_out_of_range_arguments_are_refused(tmp_path, skyscout_cli: SkyscoutCli,
     res = skyscout_cli(*args, cwd=tmp_path, timeout=120)
     assert res.returncode == 2 and why in res.stderr, res.stderr[-500:]
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_explore_keeps_the_partial_run_and_says_where(tmp_path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    proc = subprocess.Popen([sys.executable, "-m", "skyscout", "explore", "--scene", "room", "--estimator",
+                             "groundtruth"], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 240
+        events = tmp_path / "runs" / "latest" / "events.jsonl"
+        while time.monotonic() < deadline:  # until the mission explores
+            if events.exists() and '"phase": "explore"' in events.read_text():
+                break
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=240)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and "aborted: interrupted at t = " in err, err[-800:]
+    run = (tmp_path / "runs" / "latest").resolve()
+    metrics = _strict((run / "metrics.json").read_text())
+    assert isinstance(metrics, dict) and metrics["interrupted_at_s"] > 0 and (run / "map.bt").stat().st_size > 0
+    assert str(run.name) in err and '"event": "interrupted"' in (run / "events.jsonl").read_text()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated, Literal, Optional, cast
 
@@ -31,16 +32,21 @@ def explore(
 ) -> None:
     """The autonomous exploration mission (§5.2.2): take off, turn, explore, return, land; report.html."""
     from skyscout.errors import InputError
-    from skyscout.tools.explore import Estimator, run_explore
+    from skyscout.tools.explore import Estimator, RunInterrupted, run_explore
 
     if estimator not in ("full", "groundtruth"):
         raise InputError(f"--estimator must be 'full' or 'groundtruth', not '{estimator}'")
     if autopilot not in ("sim", "ardupilot"):
         raise InputError(f"--autopilot must be 'sim' or 'ardupilot', not '{autopilot}'")
     settings = settings_from(config, set_, seed)
-    result = run_explore(scene, settings, estimator=cast(Estimator, estimator), use_height=not no_height,
-                         max_time_s=max_time, rerun_path=rerun,
-                         autopilot=cast(Literal["sim", "ardupilot"], autopilot), sitl_binary=sitl_binary)
+    try:
+        result = run_explore(scene, settings, estimator=cast(Estimator, estimator), use_height=not no_height,
+                             max_time_s=max_time, rerun_path=rerun,
+                             autopilot=cast(Literal["sim", "ardupilot"], autopilot), sitl_binary=sitl_binary)
+    except RunInterrupted as exc:
+        typer.echo(f"aborted: {exc} (simulated); the partial run (map, metrics.json with interrupted_at_s, "
+                   f"report.html) is kept in {exc.run_dir}", err=True)
+        sys.exit(130)  # not typer.Exit: skyscout.cli.main drops the code typer returns in non-standalone mode
     emit(result, as_json)
     if result["crashed"]:
         raise typer.Exit(1)

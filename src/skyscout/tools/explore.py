@@ -123,6 +123,14 @@ class _ExploreRecorder:
         self.progress.update(step.t, mission.phase.value, self.coverage)
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a flight, after the partial run was evaluated and written to ``run_dir``."""
+
+    def __init__(self, run_dir: Path, t_s: float) -> None:
+        super().__init__(f"interrupted at t = {t_s:.1f} s")
+        self.run_dir, self.t_s = run_dir, t_s
+
+
 @dataclass
 class _Parts:
     """The loop's parts for one flight controller, and what the evaluation needs of them."""
@@ -227,11 +235,17 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     gt_slice = occupancy_grid(scene, mc.takeoff_altitude_m, settings.slam.mapping.resolution_m)
     recorder = _ExploreRecorder(parts.source, stack, parts.mission_now, settings, gt_slice, max_time_s, rr)
     cpu0, wall0 = time.process_time(), time.perf_counter()
+    interrupted_at: float | None = None
     try:  # fly
-        run_loop(parts.source, stack, link=parts.link, mission=parts.mission, schedule=parts.schedule,
-                 recorder=recorder)
+        try:
+            run_loop(parts.source, stack, link=parts.link, mission=parts.mission, schedule=parts.schedule,
+                     recorder=recorder)
+        except KeyboardInterrupt:  # Ctrl-C: keep what was flown (map, metrics, report), then say so
+            interrupted_at = float(parts.sim.t)
+            log.warning("interrupted at t = %.1f s: evaluating and writing the partial run", interrupted_at)
+            run.event(interrupted_at, "interrupted")
         ap = parts.autopilot
-        if ap is not None and ap.state().armed and parts.sim.crash is None:  # time is up while flying: land
+        if ap is not None and interrupted_at is None and ap.state().armed and parts.sim.crash is None:  # land
             log.info("mission over while armed: LAND")
             ap.land()
             ap.wait_disarmed()
@@ -255,6 +269,8 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
     flown = _Flown(scene, settings, parts.sim, mission, stack, final_map, grid, recorder.log, recorder.height_err,
                    wall_s, cpu_s)
     metrics = {**_metrics(flown), **parts.extra()}
+    if interrupted_at is not None:
+        metrics["interrupted_at_s"] = interrupted_at
     _write_files(run, stack, mission, grid, final_map, recorder.log, gt_slice)  # write
     # after the flight: the final map re-assembly (full mode), the evaluation and the files, not in wall_time_s
     metrics["post_flight_s"] = time.perf_counter() - wall0 - wall_s
@@ -269,6 +285,8 @@ def run_explore(scene_name: str, settings: Settings, *, estimator: Estimator = "
         except ImportError:
             log.warning("report.html not written: skyscout.report.mission is not available")
     metrics["run_dir"] = str(run.path)
+    if interrupted_at is not None:
+        raise RunInterrupted(run.path, interrupted_at)
     return metrics
 
 
