@@ -169,3 +169,20 @@ def test_ctrl_c_during_explore_keeps_the_partial_run_and_says_where(tmp_path) ->
     metrics = _strict((run / "metrics.json").read_text())
     assert isinstance(metrics, dict) and metrics["interrupted_at_s"] > 0 and (run / "map.bt").stat().st_size > 0
     assert str(run.name) in err and '"event": "interrupted"' in (run / "events.jsonl").read_text()
+
+
+@pytest.mark.parametrize("layout", ["file", "folder"])
+def test_a_random_file_named_as_a_bag_is_one_line_saying_it_is_not_a_bag(tmp_path, layout: str) -> None:
+    from skyscout.errors import InputError
+    from skyscout.sources.rosbag import BagReader, BagTopics
+
+    noise = np.random.default_rng(1).integers(0, 256, 4000, dtype=np.uint8).tobytes()
+    if layout == "file":
+        target = tmp_path / "random.bag"
+        target.write_bytes(noise)
+    else:
+        target = tmp_path / "bag"
+        target.mkdir()
+        (target / "metadata.yaml").write_bytes(noise)
+    with pytest.raises(InputError, match="is it a bag"):
+        BagReader(target, BagTopics())

@@ -516,6 +516,9 @@ def _opened(path: Path) -> Iterator[Reader | Ros1Reader]:
     try:
         reader = Ros1Reader(path) if is_ros1_bag(path) else Reader(path)
         reader.open()
+    except UnicodeDecodeError:  # rosbags reads a ROS 2 bag's metadata.yaml as text
+        what = "its metadata.yaml is not text" if path.is_dir() else "not a ROS 1 bag (no '#ROSBAG V2.0' header)"
+        raise InputError(f"cannot read bag {path}: {what}; is it a bag?") from None
     except (ReaderError, Ros1ReaderError, OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"cannot read bag {path}: {_reason(exc)}") from exc
     try:
