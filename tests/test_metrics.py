@@ -192,3 +192,33 @@ def test_pose_rmse_over_the_log_gives_the_known_offsets_and_skips_the_ground_and
     assert rmse_cm["x"] == pytest.approx(3.0) and rmse_cm["y"] == pytest.approx(4.0) and rmse_cm["z"] == 0.0
     assert rmse_deg["roll"] == pytest.approx(0.5) and rmse_deg["pitch"] == 0.0
     assert rmse_deg["yaw"] == pytest.approx(2.0)  # across the +-pi wrap too
+
+
+def test_a_straight_short_path_is_aligned_on_its_poses_so_rotation_errors_mean_something() -> None:
+    """A 1.5 m straight path: the positions leave the rotation about the line free, and aligning on them
+    alone turned 1 mm of position noise into tens of degrees of 'roll error'. The estimate here is the
+    truth seen from another frame (a rigid offset) with 1 mm noise: after alignment every error is ~0."""
+    import math
+
+    from skyscout.geometry import euler_to_matrix, make_T
+    from skyscout.metrics.trajectory import evaluate
+
+    rng = np.random.default_rng(4)
+    n = 30
+    t = np.arange(n) / 30.0
+    yaw = 0.3 * np.sin(2 * t)
+    T_ref = np.array([make_T(euler_to_matrix(0.02 * np.sin(5 * s), 0.0, y), np.array([1.5 * s / t[-1], 0.0, 1.0]))
+                      for s, y in zip(t, yaw, strict=True)])
+    offset = make_T(euler_to_matrix(0.1, -0.2, 1.0), np.array([2.0, -1.0, 0.5]))
+    T_est = np.einsum("ij,njk->nik", offset, T_ref)
+    T_est[:, :3, 3] += rng.normal(0.0, 0.001, (n, 3))
+    m = evaluate(t, T_est, t, T_ref)
+    assert m.alignment.startswith("poses") and "pin the rotation" in m.alignment
+    assert m.ate_rmse_m < 0.005
+    assert max(m.rmse_roll_deg, m.rmse_pitch_deg, m.rmse_yaw_deg) < 0.05
+    # a path that does pin it (a 1.5 x 1 m L) keeps the position-only alignment
+    T_ref[n // 2:, 1, 3] = np.linspace(0.0, 1.0, n - n // 2)
+    T_est = np.einsum("ij,njk->nik", offset, T_ref)
+    m = evaluate(t, T_est, t, T_ref)
+    assert m.alignment == "positions" and m.ate_rmse_m < 1e-9 and m.rmse_yaw_deg < 1e-6
+    assert math.isfinite(m.rmse_roll_deg)

@@ -164,9 +164,25 @@ class TrajectoryMetrics:
     tracked_ratio: float
     n_matched: int
     T_ref_est: list  # 4x4 alignment as nested lists
+    # "positions" (Umeyama on the positions, as evo), or "poses" with why: a path too short or too straight to
+    # pin the rotation about its own direction is aligned on the full poses (``align_poses``)
+    alignment: str = "positions"
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+
+def align_poses(T_est: np.ndarray, T_ref: np.ndarray) -> np.ndarray:
+    """T (4, 4) aligning estimated poses (N, 4, 4) to reference ones on their rotations and positions: R is the
+    rotation nearest to the mean of R_ref_i R_est_i^T (chordal mean), t the mean of p_ref_i - R p_est_i.
+    Unlike ``umeyama_se3`` it is defined for a straight or short path."""
+    M = np.einsum("nij,nkj->ik", T_ref[:, :3, :3], T_est[:, :3, :3])  # sum of R_ref R_est^T
+    U, _, Vt = np.linalg.svd(M)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1.0
+    R = U @ S @ Vt
+    return make_T(R, (T_ref[:, :3, 3] - T_est[:, :3, 3] @ R.T).mean(0))
 
 
 def ate(T_est: np.ndarray, T_ref: np.ndarray, align: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
@@ -209,6 +225,7 @@ def evaluate(
     max_dt_s: float = 0.02,
     delta_s: float = 1.0,
     n_frames: int | None = None,
+    min_spread_m: float = 0.05,
 ) -> TrajectoryMetrics:
     """All metrics of an estimate (times (N,), poses (N, 4, 4)) against a reference (M,), (M, 4, 4).
 
@@ -216,12 +233,27 @@ def evaluate(
     number of reference poses). Per-axis RMSE is of the aligned estimate's x, y, z and of the roll, pitch,
     yaw (R = Rz Ry Rx) of the error rotation R_ref^T R_est, as in the dissertation's Table 4. Give body (FLU)
     poses for the angles to mean roll/pitch/yaw of a vehicle (``optical_to_body`` for camera poses).
+
+    The alignment is Umeyama's on the positions unless the estimated path's RMS spread across its main
+    direction is below ``min_spread_m``: then the positions leave the rotation about that direction free (a
+    30-frame run gave ATE 0.4 mm with 41 deg of "yaw error"), and the poses are aligned on their rotations
+    too (``align_poses``); ``alignment`` says which and why.
     """
     ie, ir = associate_times(t_est, t_ref, max_dt_s)
     if ie.size < 3:
         raise InputError(f"only {ie.size} estimate poses match the reference in time (need >= 3)")
     Te, Tr, tm = T_est[ie], T_ref[ir], np.asarray(t_ref)[ir]
-    rmse, err, A = ate(Te, Tr)
+    p = Te[:, :3, 3]
+    spread = np.linalg.svd(p - p.mean(0), compute_uv=False) / np.sqrt(len(p))  # RMS extent per principal axis
+    if spread[1] >= min_spread_m:
+        rmse, err, A = ate(Te, Tr)
+        alignment = "positions"
+    else:
+        A = align_poses(Te, Tr)
+        err = np.linalg.norm(Te[:, :3, 3] @ A[:3, :3].T + A[:3, 3] - Tr[:, :3, 3], axis=1)
+        rmse = float(np.sqrt(np.mean(err**2)))
+        alignment = (f"poses: the path's spread across its main direction ({spread[1]:.3f} m) is below "
+                     f"{min_spread_m:g} m, too little to pin the rotation")
     Ta = A @ Te
     dp = Ta[:, :3, 3] - Tr[:, :3, 3]
     # roll/pitch/yaw of the error rotation R_ref^T R_est (the error in the reference's own frame): equal to the
@@ -247,6 +279,7 @@ def evaluate(
         tracked_ratio=tracked_ratio(len(t_est), n),
         n_matched=int(ie.size),
         T_ref_est=A.tolist(),
+        alignment=alignment,
     )
 
 

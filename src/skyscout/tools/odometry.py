@@ -90,6 +90,7 @@ def summarize(track: OdometryTrack) -> dict[str, Any]:
         "rpe_trans_m_per_s": None,
         "rpe_rot_deg_per_s": None,
         "rmse_axes": None,
+        "alignment": None,  # how the estimate was aligned to the ground truth (metrics.trajectory.evaluate)
         "fps": n / track.odometry_s if track.odometry_s > 0 else None,
         "fps_loop": n / track.loop_s if track.loop_s > 0 else None,
         "fps_cpu": n / track.odometry_cpu_s if track.odometry_cpu_s > 0 else None,
@@ -112,6 +113,7 @@ def summarize(track: OdometryTrack) -> dict[str, Any]:
             rpe_rot_deg_per_s=m.rpe_rot_deg_s,
             rmse_axes={"x_m": m.rmse_x_m, "y_m": m.rmse_y_m, "z_m": m.rmse_z_m, "roll_deg": m.rmse_roll_deg,
                        "pitch_deg": m.rmse_pitch_deg, "yaw_deg": m.rmse_yaw_deg},
+            alignment=m.alignment,
         )
     return out
 
