@@ -108,7 +108,7 @@ def test_a_crashed_flight_exits_1_with_its_summary(tmp_path):
     import json
 
     r = subprocess.run([sys.executable, "-m", "skyscout", "sim", "fly", "--scene", "room", "--waypoints",
-                        "-0.5,3.75,1", "--set", f"run.runs_dir={tmp_path}", "--json"],
+                        "-0.15,3.75,1", "--set", f"run.runs_dir={tmp_path}", "--json"],  # in the wall's body
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 1, r.stderr[-2000:]
     s = json.loads(r.stdout)

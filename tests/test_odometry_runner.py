@@ -101,7 +101,18 @@ def test_cli_json_keys_tum_files_and_evo_agreement(tmp_path: Path, skyscout_cli:
 
     with zipfile.ZipFile(tmp_path / "ape.zip") as z:
         stats = json.loads(z.read("stats.json"))
-    assert stats["rmse"] == pytest.approx(out["ate_rmse_m"], abs=1e-6)
+    # evo aligns on the positions (Umeyama); so does skyscout unless the path is too short or straight to pin
+    # the rotation (this 2 s take-off is), when it aligns on the full poses: compare evo with the former
+    from skyscout.metrics.trajectory import associate_times, ate
+
+    _, T_gt = read_tum(run / "groundtruth_camera.tum")
+    ie, ig = associate_times(t_est, t_gt, 0.02)
+    umeyama_rmse = ate(T_est[ie], T_gt[ig])[0]
+    assert stats["rmse"] == pytest.approx(umeyama_rmse, abs=1e-6)
+    if out["alignment"] == "positions":
+        assert stats["rmse"] == pytest.approx(out["ate_rmse_m"], abs=1e-6)
+    else:  # least squares on the positions cannot be beaten by any other alignment
+        assert out["alignment"].startswith("poses") and out["ate_rmse_m"] >= umeyama_rmse - 1e-9
 
 
 @pytest.mark.parametrize(
