@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -115,15 +116,16 @@ def _settings(*overrides: str) -> Settings:
 
 
 def _read(read: Callable[[], list]) -> list:
-    """``read()`` again (up to 3 times) while it gives fewer than ``N`` frames: librealsense's non-real-time
+    """``read()`` again (up to 6 times) while it gives fewer than ``N`` frames: librealsense's non-real-time
     playback now and then delivers none or loses the last pair when the other test worker loads the machine
     (2 of 3 fresh-clone CI runs here, never alone); what is checked is what skyscout makes of the frames."""
     frames = read()
-    for attempt in (2, 3):
+    for attempt in range(2, 7):  # 3 attempts were not always enough on a loaded fresh-clone CI run (1 of 5 thrice)
         if len(frames) == N:
             break
         logging.getLogger(__name__).warning("RealSense playback gave %d of %d frames: reading again (%d)",
                                             len(frames), N, attempt)
+        time.sleep(0.5 * attempt)  # let the other worker's burst pass
         frames = read()
     return frames
 
