@@ -186,3 +186,27 @@ def test_a_random_file_named_as_a_bag_is_one_line_saying_it_is_not_a_bag(tmp_pat
         (target / "metadata.yaml").write_bytes(noise)
     with pytest.raises(InputError, match="is it a bag"):
         BagReader(target, BagTopics())
+
+
+def test_a_normal_start_logs_no_warning_for_imu_before_the_first_pose(caplog) -> None:
+    """Every run feeds IMU samples before the first pose: the fusion counts them, it does not warn."""
+    import logging
+
+    from skyscout.fusion.config import FusionConfig
+    from skyscout.fusion.kalman import FusionKalman
+
+    fusion = FusionKalman(FusionConfig())
+    with caplog.at_level(logging.INFO):
+        for k in range(5):
+            fusion.update_imu(ImuSample(0.005 * (k + 1), [0.0, 0.0, 0.0], [0.0, 0.0, 9.81]))
+    assert fusion.stats.uninitialised == 5
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
+
+
+def test_the_cli_keeps_pyopengls_accelerate_notice_out_of_the_log() -> None:
+    import logging
+
+    from skyscout.cli.options import configure_logging
+
+    configure_logging(False)
+    assert logging.getLogger("OpenGL.acceleratesupport").getEffectiveLevel() >= logging.WARNING

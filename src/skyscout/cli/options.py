@@ -25,6 +25,7 @@ def configure_logging(verbose: bool) -> None:
     """Log records to stderr (stdout carries the command's result)."""
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's "No OpenGL_accelerate" on every run
 
 
 def settings_from(config: Path | None, overrides: list[str] | None, seed: int | None) -> Settings:

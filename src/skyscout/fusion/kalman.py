@@ -426,9 +426,10 @@ class FusionKalman:
         key = f"{kind}.{reason.value}"
         n = self._burst.get(key, 0) + 1
         self._burst[key] = n
-        if n == 1:
-            log.warning("fusion: %s observation at t=%.3f %s%s (further ones in this burst not logged)",
-                        kind, t, reason.value, detail)  # fmt: skip
+        if n == 1:  # IMU and height before the first pose are expected on every start: counted, not warned
+            level = logging.DEBUG if reason is ObservationStatus.UNINITIALISED else logging.WARNING
+            log.log(level, "fusion: %s observation at t=%.3f %s%s (further ones in this burst not logged)",
+                    kind, t, reason.value, detail)  # fmt: skip
         if reason is ObservationStatus.STALE:
             self.stats.stale += 1
         elif reason is ObservationStatus.NOT_FINITE:
