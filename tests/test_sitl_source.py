@@ -53,14 +53,20 @@ def _source(tmp_path: Path, frames: int, pwm, rate_hz: int = 1200, **kw):
     return source, sitl, server
 
 
-def test_at_rest_sitl_is_told_the_vehicle_stands_on_the_floor_and_each_frame_is_one_physics_step(tmp_path) -> None:
-    source, sitl, server = _source(tmp_path, 600, lambda n: (1000,) * 16)  # motors off for 0.5 s
+def _fly(tmp_path, frames: int, pwm, rate_hz: int = 1200) -> tuple[list, _Sitl]:
+    """Every step of a fake-SITL run of ``frames`` frames, and the fake (with the replies it read)."""
+    source, sitl, server = _source(tmp_path, frames, pwm, rate_hz)
     try:
         steps = list(source)
         sitl.join(5.0)
     finally:
         source.close()
         server.close()
+    return steps, sitl
+
+
+def test_at_rest_sitl_is_told_the_vehicle_stands_on_the_floor_and_each_frame_is_one_physics_step(tmp_path) -> None:
+    steps, sitl = _fly(tmp_path, 600, lambda n: (1000,) * 16)  # motors off for 0.5 s
     assert len(steps) == 600 == len(sitl.replies) and [s.index for s in steps] == list(range(1, 601))
     assert sum(isinstance(m, ImuSample) for s in steps for m in s.messages) == 100  # 200 Hz for 0.5 s
     last = sitl.replies[-1]
@@ -75,13 +81,7 @@ def test_at_rest_sitl_is_told_the_vehicle_stands_on_the_floor_and_each_frame_is_
 def test_full_thrust_climbs_and_the_ccw_motors_yaw_the_vehicle_clockwise(tmp_path) -> None:
     """ArduPilot's BF_X_REV outputs 1 and 4 are the CCW props: more thrust there turns the body clockwise
     seen from above (positive yaw rate about FRD z), as ArduPilot's mixer expects."""
-    source, sitl, server = _source(tmp_path, 600, lambda n: (1750, 1700, 1700, 1750) + (1000,) * 12)
-    try:
-        list(source)
-        sitl.join(5.0)
-    finally:
-        source.close()
-        server.close()
+    _, sitl = _fly(tmp_path, 600, lambda n: (1750, 1700, 1700, 1750) + (1000,) * 12)
     last = sitl.replies[-1]
     assert last["position"][2] < -rest_height_m() - 0.05 and last["velocity"][2] < -0.2  # up is -down
     assert last["imu"]["gyro"][2] > 0.05
@@ -99,13 +99,7 @@ def test_a_silent_sitl_is_a_clear_error(tmp_path) -> None:
 
 def test_frames_that_announce_another_rate_still_step_the_physics_once_and_stamp_its_time(tmp_path) -> None:
     """SITL announces 1200 Hz until SIM_RATE_HZ takes over; its clock follows the reply's timestamps."""
-    source, sitl, server = _source(tmp_path, 12, lambda n: (1000,) * 16, rate_hz=400)
-    try:
-        steps = list(source)
-        sitl.join(5.0)
-    finally:
-        source.close()
-        server.close()
+    steps, sitl = _fly(tmp_path, 12, lambda n: (1000,) * 16, rate_hz=400)
     assert len(steps) == 12 and [r["timestamp"] for r in sitl.replies] == pytest.approx([k / 1200 for k in
                                                                                          range(1, 13)], abs=1e-6)
 
