@@ -11,6 +11,7 @@ import struct
 import numpy as np
 import pytest
 
+from skyscout.autopilot.mavlink_frames import R_FLU_FRD, T_ned_frd_of, vector_enu_to_ned
 from skyscout.autopilot.sitl_json import (
     ARDUPILOT_TO_SIM_ROTOR,
     MAGIC_16,
@@ -23,7 +24,7 @@ from skyscout.autopilot.sitl_json import (
     servo_packet,
 )
 from skyscout.errors import AutopilotError
-from skyscout.geometry import euler_to_matrix, make_T
+from skyscout.geometry import euler_to_matrix, make_T, matrix_to_quat_wxyz
 from skyscout.sim.vehicle import ROTOR_SPIN, ROTOR_XY_SIGNS
 
 
@@ -63,8 +64,9 @@ def test_servo_packets_of_both_magics_roundtrip_and_bad_ones_are_refused() -> No
 def test_the_reply_is_compact_json_that_sitls_parser_reads_in_ned_and_frd() -> None:
     # ENU (1, 2, 3) facing north (ENU yaw 90 deg), climbing 0.5 m/s, turning left 0.1 rad/s, at rest otherwise
     T = make_T(euler_to_matrix(0.0, 0.0, math.pi / 2), np.array([1.0, 2.0, 3.0]))
-    payload = physics_state(12.5, T, np.array([0.0, 0.0, 0.5]), np.array([0.0, 0.0, 0.1]),
-                            np.array([0.0, 0.0, 9.81]), np.array([0.5, 0.5, 0.0]), range_m=2.9)
+    payload = physics_state(12.5, T[:3, 3], matrix_to_quat_wxyz(T[:3, :3]), np.array([0.0, 0.0, 0.5]),
+                            np.array([0.0, 0.0, 0.1]), np.array([0.0, 0.0, 9.81]), np.array([0.5, 0.5, 0.0]),
+                            range_m=2.9)
     text = payload.decode()
     assert text.startswith("\n") and text.endswith("\n") and " " not in text
     json.loads(text)  # valid JSON too
@@ -89,6 +91,32 @@ def test_sitl_outputs_drive_the_rotors_of_arducopters_bf_x_rev_frame() -> None:
         assert thrust[rotor] == 9.0 and thrust.sum() == 9.0
     np.testing.assert_allclose(motor_thrusts_n((1500,) * 16, 8.0, 0.5), [3.0] * 4)  # 8 (0.5 * 0.5 + 0.5 * 0.25)
     np.testing.assert_allclose(motor_thrusts_n((900,) * 4 + (0,) * 12, 8.0, 0.5), [0.0] * 4)  # below PWM_MIN
+
+
+def _matrix_state(t: float, T_world_body: np.ndarray, velocity_enu_m_s: np.ndarray, gyro_flu_rad_s: np.ndarray,
+                  accel_flu_m_s2: np.ndarray, home_enu_m: np.ndarray, range_m: float | None = None) -> bytes:
+    """The reply built with the matrix conversions of ``mavlink_frames`` (the reference ``physics_state`` is
+    checked against): ``T_world_body`` (4, 4) ENU/FLU, velocity (3,) ENU, IMU (3,) body FLU."""
+    T = T_ned_frd_of(T_world_body)
+    q = matrix_to_quat_wxyz(T[:3, :3])
+    state = {
+        "timestamp": round(float(t), 6),
+        "imu": {"gyro": _rounded(R_FLU_FRD @ gyro_flu_rad_s), "accel_body": _rounded(R_FLU_FRD @ accel_flu_m_s2)},
+        "position": _rounded(vector_enu_to_ned(np.asarray(T_world_body[:3, 3]) - home_enu_m)),
+        "velocity": _rounded(vector_enu_to_ned(velocity_enu_m_s)),
+        "quaternion": _rounded(q),
+    }
+    if range_m is not None and math.isfinite(range_m):
+        state["rng_1"] = round(float(range_m), 4)
+    return ("\n" + json.dumps(state, separators=(",", ":")) + "\n").encode()
+
+
+def _rounded(v: np.ndarray) -> list[float]:
+    return [round(float(x), 7) for x in v]
+
+
+def _rounded(v: np.ndarray) -> list[float]:
+    return [round(float(x), 7) for x in v]
 
 
 class _FakeSitl:
@@ -136,18 +164,15 @@ def test_the_physics_link_binds_loopback_only() -> None:
         JsonPhysicsServer("0.0.0.0", 0)
 
 
-def test_the_fast_reply_from_the_raw_state_is_the_matrix_reply() -> None:
-    from skyscout.autopilot.sitl_json import physics_state_fast
-    from skyscout.geometry import matrix_to_quat_wxyz
-
+def test_the_reply_from_quaternion_products_equals_the_matrix_conversion() -> None:
     rng = np.random.default_rng(0)
     for _ in range(50):
         R = euler_to_matrix(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-math.pi, math.pi))
         T = make_T(R, rng.uniform(-5, 5, 3))
         v, g, f, home = (rng.normal(size=3) for _ in range(4))
-        slow = json.loads(physics_state(3.25, T, v, g, f, home, 1.5))
-        fast = json.loads(physics_state_fast(3.25, T[:3, 3], matrix_to_quat_wxyz(R), v, g, f, home, 1.5))
-        assert " " not in physics_state_fast(3.25, T[:3, 3], matrix_to_quat_wxyz(R), v, g, f, home, 1.5).decode()
+        slow = json.loads(_matrix_state(3.25, T, v, g, f, home, 1.5))
+        fast = json.loads(physics_state(3.25, T[:3, 3], matrix_to_quat_wxyz(R), v, g, f, home, 1.5))
+        assert " " not in physics_state(3.25, T[:3, 3], matrix_to_quat_wxyz(R), v, g, f, home, 1.5).decode()
         for key in ("position", "velocity"):
             np.testing.assert_allclose(fast[key], slow[key], atol=1e-5)
         for key in ("gyro", "accel_body"):

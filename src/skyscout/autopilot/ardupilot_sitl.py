@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from skyscout.autopilot.params import ardupilot_parameters
-from skyscout.autopilot.sitl_json import JsonPhysicsServer, motor_thrusts_n, physics_state_fast
+from skyscout.autopilot.sitl_json import JsonPhysicsServer, motor_thrusts_n, physics_state
 from skyscout.errors import AutopilotError, InputError
 from skyscout.loop import SensorStep
 from skyscout.messages import GroundTruth, PoseEstimate, RangeSample, RgbdFrame
@@ -225,7 +225,7 @@ class SitlSource:
         gyro, accel = sim.imu.true_values(d)
         if self._range_m is None or any(isinstance(m, RangeSample) for m in msgs):
             self._range_m = sim.rangefinder.true_range_m(d)  # at the rangefinder's own rate, held between
-        self.server.reply(physics_state_fast(sim.t, d.qpos[:3], d.qpos[3:7], d.qvel[:3], gyro, accel,
+        self.server.reply(physics_state(sim.t, d.qpos[:3], d.qpos[3:7], d.qvel[:3], gyro, accel,
                                              self.home_enu_m, self._range_m))
         # the truth as a record only where it is used: camera frames (the take-off pose, the groundtruth
         # estimator) and vision steps; ``truth()`` makes it on demand otherwise

@@ -17,7 +17,6 @@ the curve ArduPilot's thrust linearisation inverts (the package's parameter file
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import socket
@@ -26,9 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skyscout.autopilot.mavlink_frames import R_FLU_FRD, T_ned_frd_of, vector_enu_to_ned
 from skyscout.errors import AutopilotError
-from skyscout.geometry import matrix_to_quat_wxyz
 
 log = logging.getLogger(__name__)
 
@@ -78,39 +75,17 @@ def motor_thrusts_n(pwm_us: tuple[int, ...], max_thrust_n: float, thrust_expo: f
     return out
 
 
-def physics_state(t: float, T_world_body: np.ndarray, velocity_enu_m_s: np.ndarray, gyro_flu_rad_s: np.ndarray,
-                  accel_flu_m_s2: np.ndarray, home_enu_m: np.ndarray, range_m: float | None = None) -> bytes:
-    """The JSON reply for one physics frame: ``T_world_body`` (4, 4) ENU/FLU, velocity (3,) ENU, the IMU's rates
-    and specific force (3,) body FLU; position relative to ``home_enu_m`` (3,); ``range_m`` as ``rng_1``.
-
-    Compact (no spaces) and framed by newlines, as SITL's parser needs."""
-    T = T_ned_frd_of(T_world_body)
-    q = matrix_to_quat_wxyz(T[:3, :3])
-    state = {
-        "timestamp": round(float(t), 6),
-        "imu": {"gyro": _list(R_FLU_FRD @ gyro_flu_rad_s), "accel_body": _list(R_FLU_FRD @ accel_flu_m_s2)},
-        "position": _list(vector_enu_to_ned(np.asarray(T_world_body[:3, 3]) - home_enu_m)),
-        "velocity": _list(vector_enu_to_ned(velocity_enu_m_s)),
-        "quaternion": _list(q),
-    }
-    if range_m is not None and math.isfinite(range_m):
-        state["rng_1"] = round(float(range_m), 4)
-    return ("\n" + json.dumps(state, separators=(",", ":")) + "\n").encode()
-
-
-def _list(v: np.ndarray) -> list[float]:
-    return [round(float(x), 7) for x in v]
-
-
 _H = math.sqrt(0.5)
 
 
-def physics_state_fast(t: float, pos_enu_m: np.ndarray, quat_wxyz_enu_flu: np.ndarray, vel_enu_m_s: np.ndarray,
-                       gyro_flu_rad_s: np.ndarray, accel_flu_m_s2: np.ndarray, home_enu_m: np.ndarray,
-                       range_m: float | None) -> bytes:
-    """``physics_state`` from the simulator's raw state (position (3,), attitude quaternion w, x, y, z of FLU in
-    ENU, velocity (3,)), without matrices: about ten times faster, for the 600-1200 frames SITL sends each
-    second. The same reply up to the printed digits (tests/test_sitl_json.py)."""
+def physics_state(t: float, pos_enu_m: np.ndarray, quat_wxyz_enu_flu: np.ndarray, vel_enu_m_s: np.ndarray,
+                  gyro_flu_rad_s: np.ndarray, accel_flu_m_s2: np.ndarray, home_enu_m: np.ndarray,
+                  range_m: float | None = None) -> bytes:
+    """The JSON reply for one physics frame from the simulator's raw state: position (3,) ENU relative to
+    ``home_enu_m`` (3,), attitude quaternion (w, x, y, z) of FLU in ENU, velocity (3,) ENU, the IMU's rates and
+    specific force (3,) body FLU, ``range_m`` as ``rng_1``; sent NED / FRD. Compact (no spaces) and framed by
+    newlines, as SITL's parser needs. Quaternion products instead of matrices: SITL asks 1200 times a second
+    (tests/test_sitl_json.py checks it against the matrix conversions of ``mavlink_frames``)."""
     w, x, y, z = (float(v) for v in quat_wxyz_enu_flu)
     # q_NED_ENU (180 deg about (1, 1, 0) / sqrt 2) * q * q_FLU_FRD (180 deg about x)
     a = (0.0, _H, _H, 0.0)
