@@ -29,7 +29,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,6 +40,9 @@ from skyscout.loop import SensorStep
 from skyscout.messages import GroundTruth, PoseEstimate, RangeSample, RgbdFrame
 from skyscout.sim.scene import Scene
 from skyscout.sim.world import Simulator
+
+if TYPE_CHECKING:
+    from skyscout.config import Settings
 
 log = logging.getLogger(__name__)
 
@@ -184,12 +187,9 @@ class SitlSource:
     it stops after a crash. ``pump`` steps one frame while the loop waits for the autopilot (kept, yielded
     next). ``frame_timeout_s`` without a frame (wall clock) is an AutopilotError."""
 
-    def __init__(self, scene: Scene, settings: object, server: JsonPhysicsServer, max_time_s: float, *,
+    def __init__(self, scene: Scene, settings: Settings, server: JsonPhysicsServer, max_time_s: float, *,
                  render: bool = True, thrust_expo: float = 0.0, frame_timeout_s: float = 10.0,
                  check: Callable[[], None] | None = None, truth_every: int = 1) -> None:
-        from skyscout.config import Settings
-
-        assert isinstance(settings, Settings)
         self.settings = settings
         self.sim = Simulator(scene, settings.sim, settings.run.seed, render=render, rig=settings.rig)
         self.server, self.max_time_s = server, max_time_s
@@ -316,7 +316,7 @@ class SitlFlight:
                 "network_interfaces": self.interfaces, "listening_sockets": self.listening}
 
 
-def start_sitl_flight(scene: Scene, settings: Any, folder: Path, max_time_s: float, binary: Path | None,
+def start_sitl_flight(scene: Scene, settings: Settings, folder: Path, max_time_s: float, binary: Path | None,
                       vision: Callable[[SensorStep], PoseEstimate | None], *, render: bool = True) -> SitlFlight:
     """Private network, the physics server, SITL (``binary`` or $SKYSCOUT_SITL_BINARY) with the run's parameter
     file in ``folder``, the simulator stepped by SITL, the MAVLink link connected and the EKF origin set.

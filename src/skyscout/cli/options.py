@@ -43,7 +43,7 @@ def resolve_input(text: str) -> str:
     command makes its own run folder: ``runs/latest`` moves then, and would name the new, empty folder."""
     prefix = next((p for p in ("replay:", "realsense:") if text.startswith(p)), "")
     path = Path(text[len(prefix):]).expanduser()
-    if prefix == "" and text.startswith("sim:") or not path.exists():
+    if (not prefix and text.startswith("sim:")) or not path.exists():
         return text  # not a path, or a missing one: the command's own error names it as given
     return prefix + str(path.resolve())
 
